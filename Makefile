@@ -1,0 +1,37 @@
+# The two entry points of the README: `make demo` and `make test`.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow bench clean
+
+# Open3D's wheel links libusb-1.0, which a bare Debian image lacks; fetch it from Debian's registry.
+.PHONY: system-deps
+system-deps:
+	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { \
+	  echo 'installing libusb-1.0-0 (needed by open3d)'; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null; }
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+# torch is pinned to the CPU wheel first: a looser spec resolved later would pull a multi-GB CUDA build.
+$(STAMP): $(BIN)/python pyproject.toml | system-deps
+	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/drake-us sim --scenario-file systems/scan_station.scenarios.yaml --scenario-name Sim --duration 2.0
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+clean:
+	rm -rf $(VENV) *.egg-info

@@ -1,0 +1,14 @@
+"""Where the shipped data lives: models (package ``drake_us``) and station descriptions."""
+
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+MODELS_DIR = REPO_ROOT / "models"
+SYSTEMS_DIR = REPO_ROOT / "systems"
+DEFAULT_SCENARIO_FILE = SYSTEMS_DIR / "scan_station.scenarios.yaml"
+
+
+def AddDrakeUsPackage(package_map) -> None:
+    """Registers ``package://drake_us/...`` (models/package.xml) in a pydrake PackageMap."""
+    if not package_map.Contains("drake_us"):
+        package_map.AddPackageXml(str(MODELS_DIR / "package.xml"))
