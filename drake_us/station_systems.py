@@ -1,0 +1,161 @@
+"""Small LeafSystems the station uses to give sim and hardware the same ``probe.wrench`` port."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import SceneGraph
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ContactResults, MultibodyPlant
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+
+def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set, geometry_to_body: dict,
+                      p_WQ: np.ndarray) -> np.ndarray:
+    """Total contact wrench ``[tau; f]`` on a set of bodies about point Q, expressed in W.
+
+    Args:
+      contact_results: Drake's contact results (hydroelastic and point pairs).
+      body_indices: the BodyIndex values that make up the probe.
+      geometry_to_body: GeometryId -> BodyIndex for every collision geometry of the plant.
+      p_WQ: (3,) the point the torque is taken about, world frame, metres.
+    """
+    F = np.zeros(6)
+    for i in range(contact_results.num_hydroelastic_contacts()):
+        info = contact_results.hydroelastic_contact_info(i)
+        surface = info.contact_surface()
+        # F_Ac_W acts on the body of geometry M at the surface centroid; N's body gets -F.
+        body_M = geometry_to_body.get(surface.id_M())
+        body_N = geometry_to_body.get(surface.id_N())
+        sign = (1.0 if body_M in body_indices else 0.0) - (1.0 if body_N in body_indices else 0.0)
+        if sign == 0.0:
+            continue
+        spatial = info.F_Ac_W()
+        f = sign * spatial.translational()
+        tau = sign * spatial.rotational() + np.cross(surface.centroid() - p_WQ, f)
+        F += np.concatenate([tau, f])
+    for i in range(contact_results.num_point_pair_contacts()):
+        info = contact_results.point_pair_contact_info(i)
+        # contact_force() acts on body B at the contact point; body A gets its negative.
+        sign = (1.0 if info.bodyB_index() in body_indices else 0.0) - (
+            1.0 if info.bodyA_index() in body_indices else 0.0
+        )
+        if sign == 0.0:
+            continue
+        f = sign * info.contact_force()
+        F += np.concatenate([np.cross(info.contact_point() - p_WQ, f), f])
+    return F
+
+
+class ProbeWrenchFromContact(LeafSystem):
+    """Contact wrench on the probe, from the simulated plant's contact results.
+
+    .. pydrake_system::
+
+        name: ProbeWrenchFromContact
+        input_ports:
+        - contact_results
+        - body_poses
+        output_ports:
+        - wrench
+
+    ``wrench``: (6,) ``[tau; f]`` on the probe about its tip frame's origin, expressed in W
+    (N m, N). When the probe presses on the patient, ``f`` points out of the patient.
+    """
+
+    def __init__(self, plant: MultibodyPlant, scene_graph: SceneGraph,
+                 probe_instance: ModelInstanceIndex, tip_frame_name: str):
+        super().__init__()
+        tip = plant.GetFrameByName(tip_frame_name, probe_instance)
+        self._tip_body_index = tip.body().index()
+        self._X_BodyTip = tip.GetFixedPoseInBodyFrame()
+        self._probe_bodies = set(plant.GetBodyIndices(probe_instance))
+        self._geometry_to_body = {}
+        for index in range(plant.num_bodies()):
+            body = plant.get_body(BodyIndex(index))
+            for geometry_id in plant.GetCollisionGeometriesForBody(body):
+                self._geometry_to_body[geometry_id] = body.index()
+        self._contact_port = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults())
+        )
+        self._poses_port = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self._wrench_port = self.DeclareVectorOutputPort("wrench", 6, self._CalcWrench)
+
+    def get_contact_results_input_port(self):
+        return self._contact_port
+
+    def get_body_poses_input_port(self):
+        return self._poses_port
+
+    def get_wrench_output_port(self):
+        return self._wrench_port
+
+    def _CalcWrench(self, context, output: BasicVector):
+        X_WBody = self._poses_port.Eval(context)[int(self._tip_body_index)]
+        p_WTip = (X_WBody @ self._X_BodyTip).translation()
+        contact_results = self._contact_port.Eval(context)
+        output.SetFromVector(
+            SumWrenchOnBodies(contact_results, self._probe_bodies, self._geometry_to_body, p_WTip)
+        )
+
+
+class ProbeWrenchFromJointTorques(LeafSystem):
+    """Probe wrench estimated from the iiwa's external joint torques (hardware).
+
+    Solves ``tau_ext = J^T F`` in the least-squares sense, with ``J`` the (6, 7) spatial velocity
+    Jacobian of the probe tip in W at the measured joint positions; the plant's Context lives in a
+    cache entry of this system's Context, so the system holds no mutable state of its own.
+
+    .. pydrake_system::
+
+        name: ProbeWrenchFromJointTorques
+        input_ports:
+        - position_measured
+        - torque_external
+        output_ports:
+        - wrench
+    """
+
+    def __init__(self, plant: MultibodyPlant, tip_frame_name: str, *, damping: float = 1e-3):
+        super().__init__()
+        self._plant = plant
+        self._tip = plant.GetFrameByName(tip_frame_name)
+        self._damping = damping
+        n = plant.num_positions()
+        self._position_port = self.DeclareVectorInputPort("position_measured", n)
+        self._torque_port = self.DeclareVectorInputPort("torque_external", n)
+        self._plant_context_cache = self.DeclareCacheEntry(
+            "plant context at the measured positions",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make(plant.CreateDefaultContext()),
+                calc=self._CalcPlantContext,
+            ),
+            {self._position_port.ticket()},
+        )
+        self._wrench_port = self.DeclareVectorOutputPort("wrench", 6, self._CalcWrench)
+
+    def get_position_input_port(self):
+        return self._position_port
+
+    def get_torque_input_port(self):
+        return self._torque_port
+
+    def get_wrench_output_port(self):
+        return self._wrench_port
+
+    def _CalcPlantContext(self, context, value):
+        self._plant.SetPositions(value.get_mutable_value(), self._position_port.Eval(context))
+
+    def _CalcWrench(self, context, output: BasicVector):
+        plant_context = self._plant_context_cache.Eval(context)
+        world = self._plant.world_frame()
+        J = self._plant.CalcJacobianSpatialVelocity(
+            plant_context, JacobianWrtVariable.kQDot, self._tip, np.zeros(3), world, world
+        )
+        tau = self._torque_port.Eval(context)
+        # Damped least squares: near singular poses the estimate stays bounded.
+        A = J @ J.T + self._damping * np.eye(6)
+        output.SetFromVector(np.linalg.solve(A, J @ tau))
