@@ -70,7 +70,7 @@ def LoadCalibration(path: "str | Path") -> Calibration:
         raise DrakeUsError(f"calibration file not found: {path}")
     try:
         data = yaml_load_typed(schema=CalibrationFile, filename=str(path))
-    except RuntimeError as e:
+    except (RuntimeError, TypeError, ValueError) as e:
         raise DrakeUsError(f"calibration file {path} is not valid: {_FirstLine(e)}") from None
     if not data.parent or not data.child:
         raise DrakeUsError(f"calibration file {path} must name its 'parent' and 'child' frames")

@@ -329,7 +329,9 @@ def _MakeHardwareStation(
     iiwa = instances["iiwa"]
 
     status_sub = builder.AddSystem(
-        LcmSubscriberSystem.Make(IIWA_STATUS_CHANNEL, lcmt_iiwa_status, lcm)
+        LcmSubscriberSystem.Make(
+            IIWA_STATUS_CHANNEL, lcmt_iiwa_status, lcm, use_cpp_serializer=True
+        )
     )
     status = builder.AddSystem(IiwaStatusReceiver(NUM_IIWA_JOINTS))
     builder.Connect(status_sub.get_output_port(), status.get_input_port())
@@ -340,6 +342,7 @@ def _MakeHardwareStation(
             lcmt_iiwa_command,
             lcm,
             publish_period=scenario.iiwa_driver.lcm_status_period,
+            use_cpp_serializer=True,
         )
     )
     builder.Connect(command.get_output_port(), command_pub.get_input_port())
@@ -376,7 +379,9 @@ def _MakeHardwareStation(
     builder.ExportOutput(wrench.get_wrench_output_port(), "probe.wrench")
 
     images_sub = builder.AddSystem(
-        LcmSubscriberSystem.Make(scenario.camera.lcm_channel, lcmt_image_array, lcm)
+        LcmSubscriberSystem.Make(
+            scenario.camera.lcm_channel, lcmt_image_array, lcm, use_cpp_serializer=True
+        )
     )
     images = builder.AddSystem(LcmImageArrayToImages())
     builder.Connect(images_sub.get_output_port(), images.image_array_t_input_port())
