@@ -53,6 +53,12 @@ class PatientConfig:
     model: str = "package://drake_us/scene/placeholder_arm.sdf"
     # Pose of the arm frame A in the world W.
     X_WA: Transform = dataclasses.field(default_factory=Transform)
+    # Simulation only: mount the arm on a vertical prismatic joint whose height (m, along W's z,
+    # from X_WA) follows the station input `patient.lift_height`, to test what the robot does
+    # when the patient moves under the probe. False welds the arm to the world.
+    lift_joint: bool = False
+    # Bandwidth of the lift servo, Hz (stiff enough that contact forces barely deflect it).
+    lift_servo_hz: float = 30.0
 
 
 @dataclasses.dataclass

@@ -10,6 +10,7 @@ LCM); hardware quirks are handled inside, not by users of the station.
     input_ports:
     - iiwa.position
     - iiwa.torque
+    - patient.lift_height (simulation with patient.lift_joint only)
     output_ports:
     - iiwa.position_commanded
     - iiwa.position_measured
@@ -61,6 +62,7 @@ from pydrake.manipulation import (
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.tree import FixedOffsetFrame, PrismaticJoint
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.lcm import ApplyLcmBusConfig, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantValueSource, Multiplexer
@@ -73,7 +75,11 @@ from drake_us.calibration import LoadCalibration
 from drake_us.errors import DrakeUsError
 from drake_us.paths import AddDrakeUsPackage
 from drake_us.scenario import Scenario
-from drake_us.station_systems import ProbeWrenchFromContact, ProbeWrenchFromJointTorques
+from drake_us.station_systems import (
+    PatientLiftServo,
+    ProbeWrenchFromContact,
+    ProbeWrenchFromJointTorques,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -172,11 +178,16 @@ def _AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: 
             scenario.X_WT.GetDeterministicValue(),
         )
         patient = _Add("patient", scenario.patient.model)
-        plant.WeldFrames(
-            plant.world_frame(),
-            plant.GetFrameByName("__model__", patient),
-            scenario.patient.X_WA.GetDeterministicValue(),
-        )
+        X_WA = scenario.patient.X_WA.GetDeterministicValue()
+        patient_frame = plant.GetFrameByName("__model__", patient)
+        if scenario.patient.lift_joint:
+            mount = plant.AddFrame(FixedOffsetFrame("patient_mount", plant.world_frame(), X_WA))
+            lift = plant.AddJoint(
+                PrismaticJoint("patient_lift", mount, patient_frame, [0.0, 0.0, 1.0])
+            )
+            plant.AddJointActuator("patient_lift", lift)
+        else:
+            plant.WeldFrames(plant.world_frame(), patient_frame, X_WA)
     return instances
 
 
@@ -270,6 +281,17 @@ def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None) -> Diagram:
     builder.Connect(plant.get_contact_results_output_port(), wrench.get_contact_results_input_port())
     builder.Connect(plant.get_body_poses_output_port(), wrench.get_body_poses_input_port())
     builder.ExportOutput(wrench.get_wrench_output_port(), "probe.wrench")
+
+    if scenario.patient.lift_joint:
+        patient = instances["patient"]
+        mass_kg = sum(plant.get_body(i).default_mass() for i in plant.GetBodyIndices(patient))
+        servo = builder.AddSystem(
+            PatientLiftServo(mass_kg=mass_kg, bandwidth_hz=scenario.patient.lift_servo_hz,
+                             gravity_m_s2=-plant.gravity_field().gravity_vector()[2])
+        )
+        builder.Connect(plant.get_state_output_port(patient), servo.get_state_input_port())
+        builder.Connect(servo.get_force_output_port(), plant.get_actuation_input_port(patient))
+        builder.ExportInput(servo.get_height_input_port(), "patient.lift_height")
 
     _AddSimCamera(scenario, builder, scene_graph)
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")

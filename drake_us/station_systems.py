@@ -159,3 +159,45 @@ class ProbeWrenchFromJointTorques(LeafSystem):
         # Damped least squares: near singular poses the estimate stays bounded.
         A = J @ J.T + self._damping * np.eye(6)
         output.SetFromVector(np.linalg.solve(A, J @ tau))
+
+
+class PatientLiftServo(LeafSystem):
+    """Stiff PD servo (with gravity feed-forward) on the patient's vertical lift joint.
+
+    .. pydrake_system::
+
+        name: PatientLiftServo
+        input_ports:
+        - height
+        - state
+        output_ports:
+        - force
+
+    ``height``: desired lift (m, along W's z, 0 = the scenario's X_WA); ``state``: the joint's
+    ``[z, zdot]``; ``force``: joint force (N). The gains put the closed loop at ``bandwidth_hz``,
+    critically damped, for the patient's mass.
+    """
+
+    def __init__(self, *, mass_kg: float, bandwidth_hz: float, gravity_m_s2: float = 9.81):
+        super().__init__()
+        omega = 2.0 * np.pi * bandwidth_hz
+        self._kp = mass_kg * omega**2
+        self._kd = 2.0 * mass_kg * omega
+        self._weight_N = mass_kg * gravity_m_s2
+        self._height_port = self.DeclareVectorInputPort("height", 1)
+        self._state_port = self.DeclareVectorInputPort("state", 2)
+        self._force_port = self.DeclareVectorOutputPort("force", 1, self._CalcForce)
+
+    def get_height_input_port(self):
+        return self._height_port
+
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_force_output_port(self):
+        return self._force_port
+
+    def _CalcForce(self, context, output: BasicVector):
+        z, zdot = self._state_port.Eval(context)
+        z_desired = self._height_port.Eval(context)[0]
+        output.SetAtIndex(0, self._kp * (z_desired - z) - self._kd * zdot + self._weight_N)

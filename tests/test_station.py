@@ -112,3 +112,21 @@ def test_camera_sees_the_patient(scenario_file):
     # The table top (z = 0) lies about 1.05 m below the camera; the arm is nearer.
     assert np.nanmedian(depth) == pytest.approx(X_BC.translation()[2], abs=0.05)
     assert np.nanmin(depth) < X_BC.translation()[2] - 0.05
+
+
+def test_patient_lift_joint_follows_its_input(scenario_file):
+    scenario = LoadScenario(filename=scenario_file, scenario_name="SimScan")
+    scenario.patient.lift_joint = True
+    station = MakeScanStation(scenario)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    _HoldHome(station, context, scenario)
+    lift = station.GetInputPort("patient.lift_height")
+    lift.FixValue(context, [0.0])
+    simulator.AdvanceTo(0.1)
+    plant = station.GetSubsystemByName("plant")
+    joint = plant.GetJointByName("patient_lift")
+    assert joint.get_translation(plant.GetMyContextFromRoot(context)) == pytest.approx(0.0, abs=1e-5)
+    lift.FixValue(context, [0.01])
+    simulator.AdvanceTo(0.25)
+    assert joint.get_translation(plant.GetMyContextFromRoot(context)) == pytest.approx(0.01, abs=2e-4)
