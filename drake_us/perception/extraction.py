@@ -1,0 +1,427 @@
+"""The paper's adaptive-threshold arm surface extraction (Jiang et al. 2022, section IV-B).
+
+For each segment (forearm: wrist -> elbow, upper arm: elbow -> shoulder) the search path joins the
+two joint pixels; seeds sit on it every ``seed_spacing_px``; from each seed the search runs both
+ways along the path normal, one pixel per step, sampling the image value ``I`` (millimetres) at
+``P_0 (seed), P_1, ...``. The feature is the paper's Eq. (1),
+
+    f(i) = I^2(P_i) - I^2(P_{i-k}),   k = 2,
+
+and ``P_i`` is the edge once ``f(i) > T_d``. After the first line, the paper's second rule caps the
+seed->edge distance: ``L^i <= L^{i-1} + T_l`` (the search stops there and that position is the
+edge). All lines of a segment are sampled at once as one ``(seeds, 2, steps)`` array; the second
+rule, sequential in ``i``, becomes a cumulative minimum: ``L^i - i T_l = min(e^i - i T_l,
+L^{i-1} - (i-1) T_l)``.
+
+Thresholds. The authors' code compared plain depth differences, ``I(P_i) - I(P_{i-k}) > Delta``
+with ``Delta`` about 5 mm (forearm) and 9 mm (upper arm), and grew ``L`` by at most one pixel per
+seed. The squared form is used here with the threshold that makes the two tests agree at the
+line's seed depth ``I_0``: a step of exactly ``Delta`` from ``I_0`` gives ``(I_0 + Delta)^2 - I_0^2``,
+so ``T_d = 2 I_0 Delta + Delta^2`` (mm^2), per search line (about 9,500 mm^2 for 5 mm at 0.95 m).
+``T_l`` = 1 pixel with seeds one pixel apart.
+
+Invalid depth (NaN, 0) neither stops nor triggers the walk: each line is forward-filled with its
+last valid sample, only valid samples may be edges, and an edge found just after a run of invalid
+samples is placed in the middle of that run. Leaving the image ends the line.
+
+Two modes:
+
+- ``paper``: ``I`` is the depth image in mm, exactly as published. It needs the camera looking
+  straight down: a tilted table changes depth across the image, and a flank that meets the table
+  without a depth jump is not found.
+- ``robust`` (default): a table plane ``n . p + d = 0`` is fitted to the depth cloud (Open3D
+  RANSAC ``segment_plane``) and ``I`` is the *plane-rectified depth* ``-n . p`` (mm): the depth a
+  virtual camera at the same place but looking along the table normal would measure, so the
+  paper's feature and thresholds run unchanged on height above the table. Two extra stops make
+  the walk hold in a cluttered room: the table itself (height below ``table_height_floor_m``,
+  which catches a flank meeting the table without a jump under a tilted camera) and a rise by more
+  than ``Delta`` (``-f > T_d``: the walk climbs onto a box, a bottle or the torso; a convex arm
+  section only falls away from its crest).
+
+Segment masks are the polygons through the edge points, split at the elbow by the bisector of
+the two segment directions (the same split the patient model's links use). The forearm path is
+continued past the elbow and the upper-arm path started before it by ``elbow_extension_m`` so
+that the elbow's outer corner is covered, and the forearm path starts ``wrist_extension_m`` before
+the wrist joint centre (the skin goes on past it); those extra seeds count only within the arm's
+half width of the joint and, in robust mode, only where the seed itself is above the table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import cv2
+import numpy as np
+
+from drake_us.errors import DrakeUsError
+from drake_us.perception.camera import CameraIntrinsics, CleanDepth
+
+_log = logging.getLogger(__name__)
+
+JOINT_NAMES = ("shoulder", "elbow", "wrist")
+
+
+@dataclasses.dataclass
+class ArmExtractionConfig:
+    """Settings of :func:`ExtractArm` (defaults reproduce the authors' values)."""
+
+    # "robust" (feature on plane-rectified depth, table/rise stops) or "paper" (raw depth).
+    mode: str = "robust"
+    # Pixel distance k between the two samples of the feature f(i) = I^2(P_i) - I^2(P_{i-k}).
+    k: int = 2
+    # Plain depth step Delta that marks the forearm's edge, mm (T_d derived from it per line).
+    forearm_step_mm: float = 5.0
+    # Plain depth step Delta that marks the upper arm's edge, mm.
+    upperarm_step_mm: float = 9.0
+    # Distance between consecutive seeds on the search path, pixels.
+    seed_spacing_px: float = 1.0
+    # T_l: the most the seed->edge distance may grow from one seed to the next, pixels.
+    growth_limit_px: float = 1.0
+    # The longest search from a seed, metres at the seed's depth (an arm is < 0.2 m wide).
+    max_half_width_m: float = 0.10
+    # How far the forearm path continues past the elbow (and the upper arm's starts before it), m.
+    elbow_extension_m: float = 0.03
+    # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
+    # past the joint centre (the patient model's forearm ends 20 mm past it; the hand follows).
+    wrist_extension_m: float = 0.02
+    # Robust mode: move a feature edge out to the largest depth jump within this many pixels.
+    edge_refine_px: int = 16
+    # Robust mode: a sample this close to the table plane is table, metres.
+    table_height_floor_m: float = 0.006
+    # Robust mode: RANSAC inlier distance of the table plane fit, metres.
+    plane_distance_m: float = 0.004
+    # Robust mode: RANSAC iterations.
+    plane_iterations: int = 300
+    # Robust mode: fit the plane to every n-th pixel in both directions.
+    plane_stride_px: int = 4
+    # Robust mode: ignore pixels within this many metres of the arm's joints when fitting.
+    plane_exclusion_m: float = 0.0
+    # Seed for RANSAC so that results repeat.
+    plane_seed: int = 0
+
+
+@dataclasses.dataclass
+class SegmentSearch:
+    """What the search found on one segment.
+
+    seeds_px: (n, 2) seed pixels (u, v) in search order; normal_px: (2,) unit normal of the path
+    (side 0 runs along +normal, side 1 along -normal); half_width_px: (n, 2) seed->edge distance
+    per side after both rules, pixels; edge_found: (n, 2) whether the feature (not the growth
+    rule, image border or step limit) ended the line; kept: (n,) seeds used for the mask.
+    """
+
+    seeds_px: np.ndarray
+    normal_px: np.ndarray
+    half_width_px: np.ndarray
+    edge_found: np.ndarray
+    kept: np.ndarray
+
+
+@dataclasses.dataclass
+class ArmExtraction:
+    """Result of :func:`ExtractArm`: (H, W) bool masks, per-segment searches, the table plane
+    (4,) ``[n, d]`` with ``n . p_C + d = 0`` and ``n`` towards the camera (None in paper mode)."""
+
+    forearm_mask: np.ndarray
+    upperarm_mask: np.ndarray
+    forearm: SegmentSearch
+    upperarm: SegmentSearch
+    table_plane_C: np.ndarray | None
+    mode: str
+
+
+def BackProject(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(H, W) depth (metres, NaN invalid) -> (H, W, 3) points p_C in camera C, metres."""
+    H, W = depth_m.shape
+    u = (np.arange(W, dtype=np.float32) - intrinsics.cx) / intrinsics.fx
+    v = (np.arange(H, dtype=np.float32) - intrinsics.cy) / intrinsics.fy
+    return np.stack([depth_m * u[None, :], depth_m * v[:, None], depth_m], axis=-1)
+
+
+def FitTablePlane(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
+                  config: ArmExtractionConfig | None = None) -> np.ndarray:
+    """RANSAC plane of the table: (4,) ``[n, d]``, ``n . p_C + d = 0``, ``n`` towards the camera.
+
+    Uses every ``plane_stride_px``-th pixel; the table is the dominant plane in a view of an arm
+    lying on it.
+    """
+    import open3d as o3d
+
+    config = config or ArmExtractionConfig()
+    s = max(1, config.plane_stride_px)
+    p = BackProject(depth_m[::s, ::s], _Strided(intrinsics, s)).reshape(-1, 3)
+    p = p[np.isfinite(p[:, 2])]
+    if len(p) < 100:
+        raise DrakeUsError("Too few valid depth pixels to find the table plane.")
+    o3d.utility.random.seed(config.plane_seed)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.astype(np.float64)))
+    plane, inliers = cloud.segment_plane(config.plane_distance_m, 3, config.plane_iterations)
+    plane = np.asarray(plane, dtype=np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    if plane[3] < 0:  # the camera (origin) must be on the +n side
+        plane = -plane
+    if len(inliers) < 0.2 * len(p):
+        raise DrakeUsError("No table plane found: fewer than 20% of the depth pixels lie on one "
+                           "plane.")
+    return plane
+
+
+def _Strided(intrinsics, s):
+    return CameraIntrinsics(width=(intrinsics.width + s - 1) // s,
+                            height=(intrinsics.height + s - 1) // s, fx=intrinsics.fx / s,
+                            fy=intrinsics.fy / s, cx=intrinsics.cx / s, cy=intrinsics.cy / s)
+
+
+def CheckJoints(joints_px: dict, intrinsics: CameraIntrinsics) -> dict:
+    """Validates ``{"shoulder": (u, v), "elbow": ..., "wrist": ...}`` -> name -> (2,) float."""
+    out = {}
+    for name in JOINT_NAMES:
+        if name not in joints_px or joints_px[name] is None:
+            raise DrakeUsError(f"The joint '{name}' is missing; shoulder, elbow and wrist are "
+                               "needed.")
+        p = np.asarray(joints_px[name], dtype=np.float64).reshape(-1)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise DrakeUsError(f"The joint '{name}' must be a finite pixel [u, v]; got "
+                               f"{joints_px[name]!r}.")
+        if not (0 <= p[0] <= intrinsics.width - 1 and 0 <= p[1] <= intrinsics.height - 1):
+            raise DrakeUsError(
+                f"The joint '{name}' at pixel ({p[0]:.1f}, {p[1]:.1f}) is outside the "
+                f"{intrinsics.width} x {intrinsics.height} image.")
+        out[name] = p
+    for a, b in (("wrist", "elbow"), ("elbow", "shoulder")):
+        if np.linalg.norm(out[a] - out[b]) < 3.0:
+            raise DrakeUsError(f"The {a} and {b} pixels coincide; no search path between them.")
+    return out
+
+
+def _Lines(image, seeds, normal, steps):
+    """Samples ``image`` along both normals of every seed: (n, 2, steps) values, inside flags."""
+    H, W = image.shape
+    i = np.arange(steps, dtype=np.float64)
+    signs = np.array([1.0, -1.0])
+    P = (seeds[:, None, None, :]
+         + (signs[None, :, None, None] * i[None, None, :, None]) * normal[None, None, None, :])
+    u = np.rint(P[..., 0]).astype(np.int64)
+    v = np.rint(P[..., 1]).astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    vals = image[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)]
+    return np.where(inside, vals, np.nan), inside
+
+
+def _EdgeDistances(vals, inside, *, k, step_mm, rise_stops, floor_mm, refine_px=0):
+    """First edge per line: (distance e - 1/2 in steps, feature-found flag), both (n, 2)."""
+    n, _, M = vals.shape
+    valid = np.isfinite(vals)
+    idx = np.where(valid, np.arange(M), -1)
+    idx = np.maximum.accumulate(idx, axis=-1)
+    first_valid = np.argmax(valid, axis=-1)
+    idx = np.where(idx < 0, first_valid[..., None], idx)
+    filled = np.take_along_axis(vals, idx, axis=-1)
+    start = filled[..., 0]
+    T = 2.0 * start * step_mm + step_mm * step_mm
+    sq = filled * filled
+    f = np.full(vals.shape, 0.0)
+    f[..., k:] = sq[..., k:] - sq[..., :-k]
+    with np.errstate(invalid="ignore"):
+        drop = (f > T[..., None]) & valid
+        rise = (-f > T[..., None]) & valid if rise_stops else np.zeros_like(valid)
+        floor = (filled > floor_mm) & valid if floor_mm is not None else np.zeros_like(valid)
+    hit = drop | rise | floor
+    hit[..., 0] = False
+    border = ~inside
+    any_hit = hit.any(-1)
+    e_hit = np.where(any_hit, np.argmax(hit, -1), M)
+    e_border = np.where(border.any(-1), np.argmax(border, -1), M)
+    e = np.minimum(e_hit, e_border)
+    found = any_hit & (e_hit <= e_border)
+    if refine_px > 0:
+        # The feature fires on a steep flank before the silhouette (the more so under a tilted
+        # camera); a drop edge moves out to the largest increase of I within refine_px, up to the
+        # first sample on the table or the first rise (the jump off the arm lies in between).
+        j = np.clip(e[..., None] + np.arange(refine_px + 1), 1, M - 1)
+        step = (np.take_along_axis(filled, j, -1) - np.take_along_axis(filled, j - 1, -1))
+        stop = np.take_along_axis(rise | floor | border, j, -1)
+        before_stop = np.cumsum(stop, -1) - stop == 0
+        ok = np.take_along_axis(valid & inside, j, -1) & before_stop
+        step = np.where(ok, step, -np.inf)
+        best = np.take_along_axis(j, np.argmax(step, -1)[..., None], -1)[..., 0]
+        at_e = np.take_along_axis(drop & ~floor & ~rise, np.clip(e, 0, M - 1)[..., None], -1)[..., 0]
+        e = np.where(found & at_e & (e < M), np.maximum(e, best), e)
+    # An edge right after invalid samples: the true edge lies somewhere in that run.
+    last_valid = np.take_along_axis(idx, np.clip(e - 1, 0, M - 1)[..., None], -1)[..., 0]
+    dist = np.where(found & (last_valid < e - 1), 0.5 * (last_valid + e), e - 0.5)
+    no_data = ~valid.any(-1) | ~np.isfinite(start)
+    dist = np.where(no_data, np.nan, dist)
+    return np.maximum(dist, 0.0), found & ~no_data
+
+
+def _Growth(dist, limit):
+    """The paper's second rule along the seed order: L^i = min(e^i, L^{i-1} + T_l), (n, 2)."""
+    d = dist.copy()
+    if len(d) == 0:
+        return d
+    # Lines without data take their predecessor's value (the walk skips them).
+    for side in range(2):
+        col = d[:, side]
+        ok = np.isfinite(col)
+        if not ok.any():
+            continue
+        good = np.where(ok, np.arange(len(col)), -1)
+        good = np.maximum.accumulate(good)
+        good[good < 0] = np.argmax(ok)
+        d[:, side] = col[good]
+    ramp = limit * np.arange(len(d), dtype=np.float64)[:, None]
+    return np.minimum.accumulate(d - ramp, axis=0) + ramp
+
+
+def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, after_px,
+                   rise_stops, floor_mm):
+    """Runs one segment from ``start`` to ``end`` (pixels); extension seeds before/after."""
+    path = end - start
+    length = float(np.linalg.norm(path))
+    d = path / length
+    normal = np.array([-d[1], d[0]])
+    sp = config.seed_spacing_px
+    t_main = np.arange(0.0, length + 1e-9, sp)
+    t_after = np.arange(length + sp, length + after_px + 1e-9, sp)
+    t_before = -np.arange(sp, before_px + 1e-9, sp)
+    steps = int(np.ceil(config.max_half_width_m * px_per_m)) + config.k + 1
+    t_all = np.concatenate([t_main, t_after, t_before])
+    seeds = start[None] + t_all[:, None] * d[None]
+    vals, inside = _Lines(image, seeds, normal, steps)
+    dist, found = _EdgeDistances(vals, inside, k=config.k, step_mm=step_mm,
+                                 rise_stops=rise_stops, floor_mm=floor_mm,
+                                 refine_px=config.edge_refine_px if rise_stops else 0)
+    n_main, n_after = len(t_main), len(t_after)
+    lim = config.growth_limit_px * sp
+    main = _Growth(dist[:n_main + n_after], lim)
+    before = dist[n_main + n_after:]
+    if len(before):
+        # The extension before the start grows outwards from the first main line.
+        before = _Growth(np.concatenate([main[:1], before]), lim)[1:]
+    half = np.concatenate([main, before])
+    half = np.where(np.isfinite(half), half, 0.0)
+    if floor_mm is not None:
+        seed_vals = vals[:, 0, 0]
+        half[~(seed_vals < floor_mm)] = 0.0  # a seed on the table (or invalid) spans nothing
+    # Extension seeds count only while they stay on the arm: within the arm's half width there.
+    kept = np.ones(len(t_all), bool)
+    for sel, ref in ((slice(n_main, n_main + n_after), slice(max(0, n_main - 5), n_main)),
+                     (slice(n_main + n_after, None), slice(0, min(5, n_main)))):
+        ts = np.abs(t_all[sel] - (length if sel.start == n_main else 0.0))
+        w = np.nanmean(half[ref]) if half[ref].size else 0.0
+        kept[sel] = ts < 0.95 * w
+    return SegmentSearch(seeds_px=seeds, normal_px=normal, half_width_px=half, edge_found=found,
+                         kept=kept)
+
+
+def _Polygon(search: SegmentSearch, shape) -> np.ndarray:
+    """Fills the region between the left and right edge points of consecutive kept seeds."""
+    mask = np.zeros(shape, np.uint8)
+    s, n, h = search.seeds_px, search.normal_px, search.half_width_px
+    left = s + h[:, :1] * n[None]
+    right = s - h[:, 1:] * n[None]
+    scale = 16.0  # cv2 fixed point, 4 fractional bits
+    kept = np.flatnonzero(search.kept)
+    if len(kept) < 2:
+        return mask.astype(bool)
+    order = kept[np.argsort(((s[kept] - s[0]) @ (s[-1] - s[0] if len(s) > 1 else n)))]
+    # Quads between consecutive seeds, drawn at once (robust to any width profile).
+    a, b = order[:-1], order[1:]
+    quads = np.stack([left[a], left[b], right[b], right[a]], axis=1)
+    quads = np.rint(quads * scale).astype(np.int32)
+    cv2.fillPoly(mask, list(quads), 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
+
+
+def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
+    """(H, W) True on the forearm side of the elbow bisector."""
+    H, W = shape
+    u_w = (wrist - elbow) / np.linalg.norm(wrist - elbow)
+    u_s = (shoulder - elbow) / np.linalg.norm(shoulder - elbow)
+    m = u_w - u_s
+    uu = np.arange(W, dtype=np.float32) - elbow[0]
+    vv = np.arange(H, dtype=np.float32) - elbow[1]
+    return (uu[None, :] * m[0] + vv[:, None] * m[1]) > 0
+
+
+def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
+               config: ArmExtractionConfig | None = None) -> ArmExtraction:
+    """Finds the forearm and upper-arm surface in one depth image.
+
+    depth_m: (H, W) metres along +z of camera C (NaN/0/inf invalid); joints_px: ``shoulder``,
+    ``elbow``, ``wrist`` -> pixel (u, v). Raises DrakeUsError for input that cannot hold an arm.
+    """
+    config = config or ArmExtractionConfig()
+    if config.mode not in ("robust", "paper"):
+        raise DrakeUsError(f"Unknown extraction mode '{config.mode}' (robust or paper).")
+    depth = CleanDepth(depth_m)
+    intrinsics.CheckImage(depth, "depth image")
+    joints = CheckJoints(joints_px, intrinsics)
+    valid = np.isfinite(depth)
+    if valid.mean() < 0.01:
+        raise DrakeUsError("The depth image has (almost) no valid pixels.")
+    plane = None
+    floor_mm = None
+    if config.mode == "paper":
+        image = depth * np.float32(1e3)
+    else:
+        plane = FitTablePlane(depth, intrinsics, config)
+        p = BackProject(depth, intrinsics)
+        image = -(p @ plane[:3].astype(np.float32)) * np.float32(1e3)
+        floor_mm = (plane[3] - config.table_height_floor_m) * 1e3
+    w, e, s = joints["wrist"], joints["elbow"], joints["shoulder"]
+    # Pixels per metre at the arm's depth, from the valid depth around the joints.
+    zs = []
+    for q in (w, e, s):
+        u0, v0 = int(round(q[0])), int(round(q[1]))
+        patch = depth[max(0, v0 - 3):v0 + 4, max(0, u0 - 3):u0 + 4]
+        zs.append(patch[np.isfinite(patch)])
+    zs = np.concatenate(zs)
+    if zs.size == 0:
+        raise DrakeUsError("No valid depth under the shoulder, elbow and wrist pixels.")
+    px_per_m = intrinsics.fx / float(np.median(zs))
+    ext_px = config.elbow_extension_m * px_per_m
+    common = dict(config=config, px_per_m=px_per_m, rise_stops=config.mode == "robust",
+                  floor_mm=floor_mm)
+    fore = _SearchSegment(image, w, e, step_mm=config.forearm_step_mm,
+                          before_px=config.wrist_extension_m * px_per_m,
+                          after_px=ext_px, **common)
+    upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
+                           after_px=0.0, **common)
+    side = _SideOfBisector(depth.shape, e, w, s)
+    # Invalid pixels inside the outline stay in the masks (the clouds skip them).
+    fore_mask = _Polygon(fore, depth.shape) & side
+    upper_mask = _Polygon(upper, depth.shape) & ~side
+    if config.mode == "robust":
+        height = plane[3] * 1e3 - image
+        on_arm = ~(height <= config.table_height_floor_m * 1e3)  # NaN (invalid) stays
+        fore_mask &= on_arm
+        upper_mask &= on_arm
+    min_px = 0.02 * px_per_m * 0.02 * px_per_m  # a 2 cm x 2 cm patch
+    for name, m, search in (("forearm", fore_mask, fore), ("upper arm", upper_mask, upper)):
+        found = search.edge_found[search.kept].mean() if search.kept.any() else 0.0
+        if found < 0.3:
+            raise DrakeUsError(f"No {name} found under the joints: only {100 * found:.0f}% of "
+                               "the search lines met an edge (is there an arm at those pixels?).")
+        if m.sum() < min_px:
+            raise DrakeUsError(f"No {name} found under the joints: the search found "
+                               f"{int(m.sum())} pixels (is there an arm at those pixels?).")
+    return ArmExtraction(forearm_mask=fore_mask, upperarm_mask=upper_mask, forearm=fore,
+                         upperarm=upper, table_plane_C=plane, mode=config.mode)
+
+
+def MaskIoU(mask: np.ndarray, truth: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.logical_or(mask, truth).sum()
+    return 1.0 if union == 0 else float(np.logical_and(mask, truth).sum() / union)
+
+
+def ElbowSideHalf(shape, elbow_px, shoulder_px) -> np.ndarray:
+    """(H, W) True where a pixel projects onto the elbow->shoulder path at <= half its length."""
+    H, W = shape
+    d = np.asarray(shoulder_px, float) - np.asarray(elbow_px, float)
+    uu = np.arange(W, dtype=np.float64)[None, :] - elbow_px[0]
+    vv = np.arange(H, dtype=np.float64)[:, None] - elbow_px[1]
+    return (uu * d[0] + vv * d[1]) / (d @ d) <= 0.5
