@@ -1,0 +1,128 @@
+"""Rasterising the arm model into an MRI-like uint8 label volume (isotropic voxels, frame A).
+
+Fast and memory-lean because the axis curve lies in the table plane: tube coordinates (sigma, u)
+depend on (x, y) only, so each tissue of an elliptic or circular cross-section is one z interval
+per (x, y) column. Columns are processed in slabs of x; only columns inside the limb are touched.
+Vessel lumens are decided by the exact 3D distance to densely sampled analytic centrelines (a
+KD-tree query on candidate voxels), so the rasterised lumen reproduces the analytic radius.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from drake_us.atlas.anatomy.labels import LABELS
+from drake_us.errors import DrakeUsError
+
+# Order in which vessels are painted: later ones win where lumens touch. Arteries go over veins;
+# the brachial artery goes last so that its daughters emerge from it at the bifurcation instead of
+# cutting slivers off its rounded end.
+_VESSEL_PAINT_ORDER = ("brachial_vein", "ulnar_vein", "radial_vein", "ulnar_artery", "radial_artery",
+                       "brachial_artery")
+_SLAB_COLUMNS = 60_000  # (x, y) columns per slab; bounds the temporary (columns, K) arrays
+
+
+def _Bounds(model, vs: float):
+    V, _ = model.SkinMesh(step_m=4e-3, num_theta=96)
+    lo = np.floor(V.min(axis=0) / vs) - 3
+    hi = np.ceil(V.max(axis=0) / vs) + 3
+    return lo.astype(int), hi.astype(int)
+
+
+def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
+    """Label volume (I, J, K) uint8 and affine (4, 4) mapping voxel indices to mm in A.
+
+    Args:
+        model: an ArmModel.
+        voxel_size_m: isotropic voxel edge, metres (0.1-5 mm).
+    """
+    vs = float(voxel_size_m)
+    if not (math.isfinite(vs) and 1e-4 <= vs <= 5e-3):
+        raise DrakeUsError(f"The voxel size must be 0.1-5 mm, got {voxel_size_m} m.")
+    lo, hi = _Bounds(model, vs)
+    shape = tuple(int(n) for n in (hi - lo + 1))
+    labels = np.zeros(shape, dtype=np.uint8)
+    x_axis = (lo[0] + np.arange(shape[0])) * vs
+    y_axis = (lo[1] + np.arange(shape[1])) * vs
+    z_axis = (lo[2] + np.arange(shape[2])) * vs
+    s = model.subject
+    ts = s.skin_thickness
+
+    vessel_trees = {}
+    for name in _VESSEL_PAINT_ORDER:
+        p, r = model._VesselSamples(name, step_m=min(0.1e-3, 0.25 * vs))
+        vessel_trees[name] = (cKDTree(p), float(r[0]), model._vessels[name])
+
+    rows_per_slab = max(1, _SLAB_COLUMNS // shape[1])
+    K = shape[2]
+    for i0 in range(0, shape[0], rows_per_slab):
+        i1 = min(shape[0], i0 + rows_per_slab)
+        X, Y = np.meshgrid(x_axis[i0:i1], y_axis, indexing="ij")
+        sigma, u = model.TubeFromXY(X.ravel(), Y.ravel())
+        a, b = model.CrossSection(sigma)
+        inside = (sigma >= model.sigma_min) & (sigma <= model.sigma_max) & (np.abs(u) < a)
+        cols = np.flatnonzero(inside)
+        if cols.size == 0:
+            continue
+        sg, uu, a, b = sigma[cols], u[cols], a[cols], b[cols]
+        out = np.zeros((cols.size, K), dtype=np.uint8)
+
+        def PaintInterval(value, z_lo, z_hi, valid):
+            k_lo = np.ceil((z_lo - z_axis[0]) / vs - 1e-9)
+            k_hi = np.floor((z_hi - z_axis[0]) / vs + 1e-9)
+            k = np.arange(K)[None, :]
+            m = valid[:, None] & (k >= k_lo[:, None]) & (k <= k_hi[:, None])
+            out[m] = value
+
+        def PaintEllipse(value, ea, eb, cu, cw, valid):
+            q = np.clip(1.0 - ((uu - cu) / ea) ** 2, 0.0, None)
+            valid = valid & (np.abs(uu - cu) < ea)
+            half = eb * np.sqrt(q)
+            PaintInterval(value, b + cw - half, b + cw + half, valid)
+
+        everywhere = np.ones(cols.size, dtype=bool)
+        zero = np.zeros(cols.size)
+        PaintEllipse(LABELS["skin"], a, b, zero, zero, everywhere)
+        PaintEllipse(LABELS["fat"], a - ts, b - ts, zero, zero, everywhere)
+        fat = model._fat(sg)
+        PaintEllipse(LABELS["muscle"], a - ts - fat, b - ts - fat, zero, zero, everywhere)
+        for name, (r, cu, cw, valid) in model._Bones(sg, a, b).items():
+            PaintEllipse(LABELS[name], r, r, cu, cw, valid)
+
+        # Vessels: candidate voxels from tube coordinates, decided by exact 3D distance.
+        for name in _VESSEL_PAINT_ORDER:
+            tree, radius, vessel = vessel_trees[name]
+            margin = radius + 1.0e-3 + vs
+            near = (sg >= vessel.sigma_lo - margin) & (sg <= vessel.sigma_hi + margin)
+            if not np.any(near):
+                continue
+            cu, cw = model._VesselUW(vessel, sg[near])
+            near_idx = np.flatnonzero(near)
+            close = np.abs(uu[near] - cu) < margin
+            near_idx, cw = near_idx[close], cw[close]
+            if near_idx.size == 0:
+                continue
+            kc = np.round((b[near_idx] + cw - z_axis[0]) / vs).astype(int)
+            half = int(math.ceil(margin / vs))
+            dk = np.arange(-half, half + 1)
+            kk = kc[:, None] + dk[None, :]
+            ok = (kk >= 0) & (kk < K)
+            rows = np.broadcast_to(near_idx[:, None], kk.shape)[ok]
+            kk = kk[ok]
+            col_global = cols[rows]
+            px = X.ravel()[col_global]
+            py = Y.ravel()[col_global]
+            pts = np.column_stack([px, py, z_axis[kk]])
+            dist, _ = tree.query(pts, distance_upper_bound=radius + vs)
+            lumen = dist < radius
+            out[rows[lumen], kk[lumen]] = LABELS[name]
+
+        flat = labels[i0:i1].reshape(-1, K)
+        flat[cols] = out
+    affine_mm = np.eye(4)
+    affine_mm[:3, :3] *= vs * 1e3
+    affine_mm[:3, 3] = lo * vs * 1e3
+    return labels, affine_mm

@@ -1,0 +1,67 @@
+"""The patient SDF loads in Drake 1.51 with two links and compliant hydroelastic tissue."""
+
+import numpy as np
+import pytest
+from pydrake.geometry import (AddRigidHydroelasticProperties, HydroelasticContactRepresentation, ProximityProperties,
+                              Role, Sphere)
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ContactModel
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_us.atlas.anatomy import ArmModel
+from drake_us.errors import DrakeUsError
+
+
+@pytest.mark.parametrize("elbow_deg", [100.0, 160.0])
+def test_patient_sdf_loads_with_compliant_contact(tmp_path, elbow_deg):
+    model = ArmModel("V3", elbow_deg)
+    sdf = model.WriteDrakeModel(tmp_path / "patient")
+    assert sdf.name == "patient.sdf"
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=1e-3)
+    plant.set_contact_model(ContactModel.kHydroelastic)
+    (patient,) = Parser(plant).AddModels(str(sdf))
+    upper = plant.GetBodyByName("upperarm", patient)
+    fore = plant.GetBodyByName("forearm", patient)
+    plant.WeldFrames(plant.world_frame(), upper.body_frame())
+    # A rigid ball pressed 3 mm into the skin above mid forearm.
+    ball_instance = plant.AddModelInstance("ball")
+    ball = plant.AddRigidBody("ball", ball_instance, SpatialInertia.SolidSphereWithMass(0.1, 0.01))
+    props = ProximityProperties()
+    AddRigidHydroelasticProperties(0.01, props)
+    plant.RegisterCollisionGeometry(ball, RigidTransform(), Sphere(0.01), "ball", props)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    lm = model.landmarks_A
+    sigma = model.l_u + 0.5 * model.l_f
+    _, b = model.CrossSection(np.array([sigma]))
+    top = model.FromTube(np.array([sigma]), [0.0], [b[0]])[0]
+    plant.SetFreeBodyPose(plant_context, ball, RigidTransform(top + [0.0, 0.0, 0.007]))
+    query = plant.get_geometry_query_input_port().Eval(plant_context)
+    surfaces = query.ComputeContactSurfaces(HydroelasticContactRepresentation.kTriangle)
+    assert len(surfaces) == 1
+    assert 2e-5 < surfaces[0].total_area() < 3e-4
+    inspector = query.inspector()
+    fore_ids = plant.GetCollisionGeometriesForBody(fore)
+    assert {surfaces[0].id_M(), surfaces[0].id_N()} & set(fore_ids)
+    # Separate skin-coloured visuals per link, so a label image tells the segments apart.
+    for body in (upper, fore):
+        (visual,) = plant.GetVisualGeometriesForBody(body) if hasattr(plant, "GetVisualGeometriesForBody") else \
+            [g for g in inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)]
+        assert inspector.GetName(visual).endswith("_visual")
+    # Model frame = A: the link frames coincide with the model frame.
+    X_WA = plant.GetFrameByName("__model__", patient).CalcPoseInWorld(plant_context)
+    assert np.allclose(X_WA.GetAsMatrix4(), np.eye(4))
+    assert plant.CalcTotalMass(plant_context, [patient]) == pytest.approx(2.5, rel=0.5)
+    assert np.isfinite(lm["wrist"]).all()
+
+
+def test_unwritable_folder_is_refused(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(DrakeUsError):
+        ArmModel("V1", 150.0).WriteDrakeModel(blocker / "sub")
