@@ -1,0 +1,282 @@
+"""Vessel centerlines with the radius of the maximal inscribed sphere at every point.
+
+What VMTK computes from the Voronoi diagram of a lumen surface, done here on a label mask:
+
+1. keep the largest 26-connected component of the lumen mask;
+2. skeletonise it (scikit-image), take the longest path through the skeleton graph (spurs
+   dropped), smooth it and resample it at a fixed arc-length spacing;
+3. at every point cast rays in the plane normal to the path to the lumen boundary (the boundary
+   of the nearest-voxel lumen, located to ~1/500 voxel by bisection), and fit the ray lengths
+   r(theta) by Fourier modes 0..2; then smooth the fit along the vessel. That is a smooth lumen
+   surface: it keeps the section's size, offset and ellipticity and drops the voxel staircase;
+4. move each point onto its section's centre (mode 1 is the offset), re-smooth the path, repeat;
+5. radius = the largest circle inside the smoothed section, a0 - |mode 2|, which is the maximal
+   inscribed sphere of a tube whose radius varies slowly along it;
+6. drop the points at either end whose sphere would reach through the vessel's end cap.
+
+Why not the distance to a marching-cubes surface: on 0.5 mm voxels the maximal inscribed sphere
+of the faceted marching-cubes surface of a 1.2 mm tube is 0.15-0.2 mm too small (the sphere
+stops at the deepest facet; Gaussian blur or Taubin smoothing before marching cubes leave
+0.05-0.1 mm of that or inflate the tube), far outside the 0.05 mm the atlas needs.
+
+All geometry here is in the scaled index frame V (millimetres, ``VoxelGrid`` maps it to the world).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from drake_us.atlas.pipeline.skin import BoundingBox
+from drake_us.errors import DrakeUsError
+
+_log = logging.getLogger(__name__)
+
+
+def LargestComponent(mask: np.ndarray) -> np.ndarray:
+    """The largest 26-connected component of a boolean (I, J, K) mask (same shape)."""
+    lab, n = ndimage.label(mask, structure=np.ones((3, 3, 3), dtype=bool))
+    if n <= 1:
+        return lab > 0
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    keep = int(np.argmax(sizes))
+    if n > 1:
+        _log.info("lumen mask has %d components; keeping the largest (%d of %d voxels)", n,
+                  sizes[keep], int(sizes.sum()))
+    return lab == keep
+
+
+def _SkeletonPath(mask: np.ndarray) -> np.ndarray:
+    """(P, 3) voxel indices along the longest path of the mask's skeleton, in order."""
+    from skimage.morphology import skeletonize
+
+    skel = skeletonize(mask)
+    ijk = np.argwhere(skel)
+    if len(ijk) < 2:
+        raise DrakeUsError("the vessel lumen is too short to have a centerline (under 2 voxels).")
+    index = -np.ones(skel.shape, dtype=np.int64)
+    index[tuple(ijk.T)] = np.arange(len(ijk))
+    rows, cols, w = [], [], []
+    padded = np.pad(index, 1, constant_values=-1)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                if (di, dj, dk) <= (0, 0, 0):
+                    continue  # each undirected edge once
+                nb = padded[tuple((ijk + 1 + (di, dj, dk)).T)]
+                ok = nb >= 0
+                rows.append(np.flatnonzero(ok))
+                cols.append(nb[ok])
+                w.append(np.full(ok.sum(), np.sqrt(di * di + dj * dj + dk * dk)))
+    rows, cols, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+    n = len(ijk)
+    graph = coo_matrix((np.r_[w, w], (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)).tocsr()
+    ncomp, comp = connected_components(graph, directed=False)
+    if ncomp > 1:
+        big = np.argmax(np.bincount(comp))
+        keep = np.flatnonzero(comp == big)
+        graph = graph[keep][:, keep]
+        ijk = ijk[keep]
+    # Longest shortest path (tree diameter): farthest node from any node, then farthest from it.
+    d0 = dijkstra(graph, indices=0)
+    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
+    da, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return ijk[np.array(path[::-1])].astype(float)
+
+
+def _ResampleSmooth(p: np.ndarray, spacing_mm: float, smooth_mm: float) -> np.ndarray:
+    """Smooths a polyline (P, 3) with a Gaussian along arc length and resamples it uniformly."""
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    length = s[-1]
+    if length < 2 * spacing_mm:
+        raise DrakeUsError(f"the vessel centerline is only {length:.2f} mm long.")
+    fine_step = min(0.1, spacing_mm / 4)
+    s_fine = np.linspace(0.0, length, int(np.ceil(length / fine_step)) + 1)
+    q = np.stack([np.interp(s_fine, s, p[:, i]) for i in range(3)], axis=1)
+    qq = _SmoothAlong(q, smooth_mm / (s_fine[1] - s_fine[0]), odd=True)
+    seg = np.linalg.norm(np.diff(qq, axis=0), axis=1)
+    s2 = np.r_[0.0, np.cumsum(seg)]
+    n = int(np.floor(s2[-1] / spacing_mm)) + 1
+    s_out = np.linspace(0.0, (n - 1) * spacing_mm, n) + 0.5 * (s2[-1] - (n - 1) * spacing_mm)
+    return np.stack([np.interp(s_out, s2, qq[:, i]) for i in range(3)], axis=1)
+
+
+def _Tangents(p: np.ndarray) -> np.ndarray:
+    t = np.gradient(p, axis=0)
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+
+
+def _NormalPlaneBasis(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two (N, 3) unit vectors spanning the plane normal to each unit tangent t."""
+    helper = np.where(np.abs(t[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    a = np.cross(t, helper)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(t, a)
+    return a, b
+
+
+class _LumenSampler:
+    """Nearest-voxel lookups of a boolean mask at points of the scaled index frame V (mm)."""
+
+    def __init__(self, mask: np.ndarray, h_mm: float):
+        self._mask = mask
+        self._h = h_mm
+        self._shape = np.array(mask.shape)
+
+    def Inside(self, q: np.ndarray) -> np.ndarray:
+        ijk = np.rint(q / self._h).astype(np.int64)
+        ok = np.all((ijk >= 0) & (ijk < self._shape), axis=-1)
+        out = np.zeros(q.shape[:-1], dtype=bool)
+        ii = ijk[ok]
+        out[ok] = self._mask[ii[..., 0], ii[..., 1], ii[..., 2]]
+        return out
+
+    def RayExits(self, p: np.ndarray, d: np.ndarray, t_max_mm: float) -> np.ndarray:
+        """Distance (mm) from each centre p (N, 3) along unit directions d (N, K, 3) to the first
+        point outside the lumen; coarse march at h/4, then bisection to ~h/500."""
+        step = self._h / 4.0
+        ts = np.arange(step, t_max_mm + step, step)
+        q = p[:, None, None, :] + ts[None, None, :, None] * d[:, :, None, :]
+        inside = self.Inside(q)  # (N, K, S)
+        outside = ~inside
+        first = np.where(outside.any(axis=-1), np.argmax(outside, axis=-1), len(ts) - 1)
+        hi = ts[first]
+        lo = hi - step
+        for _ in range(7):
+            mid = 0.5 * (lo + hi)
+            ins = self.Inside(p[:, None, :] + mid[..., None] * d)
+            lo = np.where(ins, mid, lo)
+            hi = np.where(ins, hi, mid)
+        return 0.5 * (lo + hi)
+
+
+def _FitSections(p, t, sampler: _LumenSampler, t_max_mm: float, num_rays: int):
+    """Ray radii r(theta) of each normal section, least-squares fitted by Fourier modes 0..2.
+
+    Returns (coeffs (N, 5): a0, a1, b1, a2, b2 in mm, basis vectors a, b (N, 3) each, rms
+    residual (N,) mm). Rays whose radius is far from the section's median (a side branch or a
+    touching structure seen through the section) are dropped from the fit.
+    """
+    a, b = _NormalPlaneBasis(t)
+    th = np.linspace(0.0, 2 * np.pi, num_rays, endpoint=False)
+    d = np.cos(th)[None, :, None] * a[:, None, :] + np.sin(th)[None, :, None] * b[:, None, :]
+    r = np.concatenate([sampler.RayExits(p[i:i + 128], d[i:i + 128], t_max_mm)
+                        for i in range(0, len(p), 128)])
+    B = np.stack([np.ones_like(th), np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th)], 1)
+    med = np.median(r, axis=1, keepdims=True)
+    w = (np.abs(r - med) < np.maximum(0.5 * med, 2 * sampler._h)).astype(float)
+    # Weighted normal equations, one 5 x 5 system per section.
+    M = np.einsum("nk,ki,kj->nij", w, B, B) + 1e-9 * np.eye(5)
+    coeffs = np.linalg.solve(M, np.einsum("nk,ki,nk->ni", w, B, r)[..., None])[..., 0]
+    res = (r - coeffs @ B.T) * w
+    rms = np.sqrt(np.sum(res ** 2, axis=1) / np.maximum(w.sum(axis=1), 1.0))
+    return coeffs, a, b, rms
+
+
+def _SmoothAlong(x: np.ndarray, sigma_pts: float, *, odd: bool = False) -> np.ndarray:
+    """Gaussian smoothing of (N, D) samples along N. ``odd``: pad by point reflection about the
+    end samples (keeps straight polylines straight and their ends in place)."""
+    if sigma_pts <= 0 or len(x) < 3:
+        return x
+    if not odd:
+        return ndimage.gaussian_filter1d(x, sigma_pts, axis=0, mode="nearest")
+    npad = min(int(np.ceil(4 * sigma_pts)), len(x) - 1)
+    xx = np.concatenate([2 * x[0] - x[1:npad + 1][::-1], x, 2 * x[-1] - x[-npad - 1:-1][::-1]])
+    return ndimage.gaussian_filter1d(xx, sigma_pts, axis=0, mode="nearest")[npad:npad + len(x)]
+
+
+def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
+                      smooth_mm: float = 1.5, ellipse_smooth_mm: float = 6.0, num_rays: int = 72,
+                      iterations: int = 4,
+                      name: str = "vessel") -> np.ndarray:
+    """Centerline of the lumen ``mask`` (I, J, K bool, isotropic voxels of ``h_mm``).
+
+    Returns (M, 4): x, y, z in the scaled index frame V (mm; voxel (i,j,k) sits at h*(i,j,k))
+    and the radius (mm) of the maximal inscribed sphere of the smoothed lumen surface, one point
+    every ``spacing_mm`` of arc length, ordered from one end of the vessel to the other (the
+    caller orients it). ``smooth_mm`` is the Gaussian scale of the surface and path smoothing
+    along the vessel, ``ellipse_smooth_mm`` that of the section's ellipticity (mode 2).
+    """
+    if not mask.any():
+        raise DrakeUsError(f"the {name} label has no voxels.")
+    lo, hi = BoundingBox(mask, pad=3)
+    crop = LargestComponent(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])
+    offset = lo * h_mm
+    sampler = _LumenSampler(crop, h_mm)
+
+    path = _SkeletonPath(crop) * h_mm
+    p = _ResampleSmooth(path, spacing_mm, smooth_mm)
+    # Search rays out to a few times the largest inscribed ball of the voxel mask.
+    edt_max = float(ndimage.distance_transform_edt(crop).max()) * h_mm
+    t_max = 3.0 * edt_max + 2.0 * h_mm
+    sigma_pts = smooth_mm / spacing_mm
+    for _ in range(iterations):
+        t = _Tangents(p)
+        coeffs, a, b, _ = _FitSections(p, t, sampler, t_max, num_rays)
+        # Mode 1 of r(theta) is the offset of the section's centre from p: move onto it.
+        shift = coeffs[:, 1:2] * a + coeffs[:, 2:3] * b
+        p = _SmoothAlong(p + shift, sigma_pts, odd=True)
+    t = _Tangents(p)
+    coeffs, a, b, rms = _FitSections(p, t, sampler, t_max, num_rays)
+    c = _SmoothAlong(coeffs, sigma_pts)
+    # The voxel grid adds a spurious mode 2 (a digitised circle is not round) that changes
+    # every voxel or so along the vessel, while a real lumen's ellipticity changes over
+    # centimetres: average mode 2 over a longer scale before it lowers the radius.
+    c[:, 3:] = _SmoothAlong(coeffs[:, 3:], ellipse_smooth_mm / spacing_mm)
+    # The largest circle inside r(theta) = a0 + c2 cos(2 theta - phi), centred on the axis: the
+    # sphere inscribed in a slowly varying tube is its section's inscribed circle.
+    radius = c[:, 0] - np.hypot(c[:, 3], c[:, 4])
+    _log.debug("a0 %.4f c2 %.4f rms %.4f", c[:, 0].mean(), np.hypot(c[:, 3], c[:, 4]).mean(), rms.mean())
+
+    # Drop the points near the vessel's ends, whose sphere would reach through the end cap.
+    ahead = sampler.Inside(p + radius[:, None] * t) & sampler.Inside(p - radius[:, None] * t)
+    ok = ahead & sampler.Inside(p) & (radius > 0)
+    if not ok.any():
+        raise DrakeUsError(f"the {name} lumen is too short for a centerline.")
+    first, last = np.flatnonzero(ok)[[0, -1]]
+    keep = slice(first, last + 1)
+    if last - first + 1 < 2:
+        raise DrakeUsError(f"the {name} centerline has fewer than 2 points.")
+    return np.column_stack([p[keep] + offset, radius[keep]])
+
+def MeasureCrossSectionRadii(mask: np.ndarray, h_mm: float, centerline_mm: np.ndarray, *,
+                             half_width_mm: float | None = None, step_mm: float = 0.02) -> np.ndarray:
+    """Area-equivalent lumen radius (mm) of the cross-section at every centerline point.
+
+    ``mask`` (I, J, K bool) is sampled by nearest voxel on a fine grid (``step_mm``) in the plane
+    normal to the centerline (tangent from neighbouring points); the area of the lumen region
+    connected to the centre point gives r = sqrt(area / pi). ``centerline_mm``: (M, >=3) positions
+    in the scaled index frame V (mm). Returns (M,) radii, NaN where the centre is outside the lumen.
+    """
+    p = np.asarray(centerline_mm, dtype=float)[:, :3]
+    t = _Tangents(p)
+    a, b = _NormalPlaneBasis(t)
+    if half_width_mm is None:
+        half_width_mm = 8.0 * h_mm + 4.0
+    g = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    centre = (len(g) // 2, len(g) // 2)
+    out = np.full(len(p), np.nan)
+    for m in range(len(p)):
+        q = p[m] + uu[..., None] * a[m] + vv[..., None] * b[m]
+        ijk = np.rint(q / h_mm).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < np.array(mask.shape)), axis=-1)
+        vals = np.zeros(uu.shape, dtype=bool)
+        ii = ijk[inside]
+        vals[inside] = mask[ii[:, 0], ii[:, 1], ii[:, 2]]
+        if not vals[centre]:
+            continue
+        lab, _ = ndimage.label(vals)
+        area = np.count_nonzero(lab == lab[centre]) * step_mm ** 2
+        out[m] = np.sqrt(area / np.pi)
+    return out
