@@ -16,6 +16,7 @@ from drake_us.errors import DrakeUsError
 # Modules with a Register(subparsers) function; each stage adds itself here.
 _COMMAND_MODULES = (
     "drake_us.station_commands",
+    "drake_us.atlas.commands",
 )
 
 
