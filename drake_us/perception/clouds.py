@@ -1,0 +1,86 @@
+"""Segment masks -> point clouds with normals, in the camera frame C and the robot base B.
+
+Density: clouds are voxel-downsampled (Open3D ``voxel_down_sample``, one point per occupied cube,
+the mean of its points) at ``voxel_size_m`` = 3 mm by default: about a pixel's footprint at 1.5 m
+and twice the footprint at the station's 1 m, so the registration sees roughly uniform density
+whatever the camera distance. Normals are fitted by Open3D (``estimate_normals``, hybrid KD-tree
+search, radius ``normal_radius_m``) and turned towards the camera (skin faces the camera).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from drake_us.errors import DrakeUsError
+from drake_us.perception.camera import CameraIntrinsics
+from drake_us.perception.extraction import BackProject
+
+
+@dataclasses.dataclass
+class CloudConfig:
+    """How masks become clouds."""
+
+    # Voxel edge of the downsampling grid, metres (0 keeps every pixel).
+    voxel_size_m: float = 0.003
+    # Neighbourhood radius of the normal fit, metres.
+    normal_radius_m: float = 0.012
+    # Most neighbours used by the normal fit.
+    normal_max_nn: int = 30
+
+
+@dataclasses.dataclass
+class SegmentCloud:
+    """One segment's cloud: p_C, n_C (N, 3) in camera C; p_B, n_B (N, 3) in base B or None; metres."""
+
+    p_C: np.ndarray
+    n_C: np.ndarray
+    p_B: np.ndarray | None
+    n_B: np.ndarray | None
+
+
+def MaskCloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarray,
+              config: CloudConfig | None = None, X_BC=None) -> SegmentCloud:
+    """Back-projects the valid depth under ``mask`` and downsamples it; normals towards C."""
+    import open3d as o3d
+
+    config = config or CloudConfig()
+    p = BackProject(depth_m, intrinsics)[mask]
+    p = p[np.isfinite(p[:, 2])].astype(np.float64)
+    if len(p) < 10:
+        raise DrakeUsError(f"A segment mask holds only {len(p)} valid depth pixels; no cloud.")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    if config.voxel_size_m > 0:
+        cloud = cloud.voxel_down_sample(config.voxel_size_m)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
+        radius=config.normal_radius_m, max_nn=config.normal_max_nn))
+    cloud.orient_normals_towards_camera_location(np.zeros(3))
+    p_C = np.asarray(cloud.points)
+    n_C = np.asarray(cloud.normals)
+    p_B = n_B = None
+    if X_BC is not None:
+        R = X_BC.rotation().matrix()
+        p_B = p_C @ R.T + X_BC.translation()
+        n_B = n_C @ R.T
+    return SegmentCloud(p_C=p_C, n_C=n_C, p_B=p_B, n_B=n_B)
+
+
+def WritePly(path, p: np.ndarray, n: np.ndarray) -> None:
+    """Writes points + normals (N, 3) as a binary PLY."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(p, np.float64)))
+    cloud.normals = o3d.utility.Vector3dVector(np.asarray(n, np.float64))
+    if not o3d.io.write_point_cloud(str(path), cloud):
+        raise DrakeUsError(f"Could not write the point cloud {path}.")
+
+
+def ReadPly(path) -> tuple[np.ndarray, np.ndarray]:
+    """Reads a PLY -> (points (N, 3), normals (N, 3)); DrakeUsError when empty or unreadable."""
+    import open3d as o3d
+
+    cloud = o3d.io.read_point_cloud(str(path))
+    if len(cloud.points) == 0:
+        raise DrakeUsError(f"The point cloud {path} is empty or unreadable.")
+    return np.asarray(cloud.points), np.asarray(cloud.normals)

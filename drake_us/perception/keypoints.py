@@ -1,0 +1,288 @@
+"""Shoulder, elbow and wrist pixels with confidences, from several detectors behind one interface.
+
+Every detector returns :class:`JointKeypoints`. Detectors:
+
+- :class:`OpenPoseDetector`: OpenPose's own COCO or BODY_25 Caffe models run by OpenCV's
+  ``cv2.dnn`` (the user gives the ``.prototxt`` and ``.caffemodel``; nothing is downloaded), part
+  heatmaps decoded to peaks by :func:`DecodeHeatmaps`;
+- :class:`SimulatedKeypointDetector`: a *sensor model* for simulation: it projects the volunteer's
+  true joint centres and adds Gaussian pixel noise and random misses; it is not a detector;
+- :func:`LoadJointsJson`: recorded keypoints ``{"shoulder": [u, v], "elbow": ..., "wrist": ...}``;
+- :class:`MedialAxisKeypoints`: detector-free: the arm is the largest blob above the table; its
+  medial axis (skeleton) runs wrist to shoulder and the elbow is the axis point farthest from the
+  chord between the two ends; the wider end is the shoulder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from drake_us.errors import DrakeUsError
+from drake_us.perception.camera import CameraIntrinsics, CleanDepth
+from drake_us.perception.extraction import JOINT_NAMES, BackProject, FitTablePlane
+
+# Heatmap channels (OpenPose COCO and BODY_25 share them for the arms).
+OPENPOSE_PARTS = {
+    "COCO": {"right": (2, 3, 4), "left": (5, 6, 7), "channels": 19},
+    "BODY_25": {"right": (2, 3, 4), "left": (5, 6, 7), "channels": 26},
+}
+
+
+@dataclasses.dataclass
+class JointKeypoints:
+    """pixels: name -> (2,) (u, v) or None when missed; confidence: name -> [0, 1]."""
+
+    pixels: dict
+    confidence: dict
+
+    def Require(self, min_confidence: float = 0.0) -> dict:
+        """name -> (2,) pixels; DrakeUsError when a joint is missing or below ``min_confidence``."""
+        out = {}
+        for name in JOINT_NAMES:
+            p = self.pixels.get(name)
+            c = float(self.confidence.get(name, 0.0 if p is None else 1.0))
+            if p is None or c < min_confidence:
+                raise DrakeUsError(f"The {name} was not detected (confidence {c:.2f}).")
+            out[name] = np.asarray(p, dtype=np.float64)
+        return out
+
+
+def DecodeHeatmaps(heatmaps: np.ndarray, channels: tuple, image_size: tuple, *,
+                   threshold: float = 0.1) -> JointKeypoints:
+    """Part heatmaps (C, h, w) -> the joints' peaks in image pixels.
+
+    channels: heatmap index of (shoulder, elbow, wrist); image_size: (width, height) of the image
+    the network saw (heatmap pixel centres map linearly onto it). Each peak is the heatmap's
+    maximum refined by a parabola through the log of it and its two neighbours per axis
+    (exact for a Gaussian blob, the shape OpenPose's heatmaps are trained to); below ``threshold`` the joint is missed.
+    """
+    heatmaps = np.asarray(heatmaps, dtype=np.float64)
+    if heatmaps.ndim != 3 or max(channels) >= heatmaps.shape[0]:
+        raise DrakeUsError(f"Heatmaps of shape {heatmaps.shape} do not hold channels {channels}.")
+    _, h, w = heatmaps.shape
+    W, H = image_size
+    pixels, confidence = {}, {}
+    for name, c in zip(("shoulder", "elbow", "wrist"), channels):
+        m = heatmaps[c]
+        r, q = np.unravel_index(int(np.argmax(m)), m.shape)
+        peak = float(m[r, q])
+        confidence[name] = max(0.0, min(1.0, peak))
+        if peak < threshold:
+            pixels[name] = None
+            continue
+        y, x = r + _PeakOffset(m, r, q, 0), q + _PeakOffset(m, r, q, 1)
+        pixels[name] = np.array([(x + 0.5) * W / w - 0.5, (y + 0.5) * H / h - 0.5])
+    return JointKeypoints(pixels=pixels, confidence=confidence)
+
+
+def _PeakOffset(m, r, q, axis):
+    n = m.shape[axis]
+    i = r if axis == 0 else q
+    if i == 0 or i == n - 1:
+        return 0.0
+    at = (lambda k: m[k, q]) if axis == 0 else (lambda k: m[r, k])
+    a, b, c = (np.log(max(at(k), 1e-9)) for k in (i - 1, i, i + 1))
+    den = a - 2 * b + c
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+
+
+class OpenPoseDetector:
+    """OpenPose COCO/BODY_25 Caffe models through ``cv2.dnn`` (weights from the user)."""
+
+    def __init__(self, prototxt: "str | Path", caffemodel: "str | Path", *, model: str = "COCO",
+                 side: str = "left", input_height: int = 368, threshold: float = 0.1):
+        if model not in OPENPOSE_PARTS:
+            raise DrakeUsError(f"Unknown OpenPose model '{model}' (COCO or BODY_25).")
+        if side not in ("left", "right"):
+            raise DrakeUsError(f"The arm side must be left or right, not '{side}'.")
+        for path in (prototxt, caffemodel):
+            if not Path(path).is_file():
+                raise DrakeUsError(f"The OpenPose model file {path} does not exist.")
+        try:
+            self._net = cv2.dnn.readNetFromCaffe(str(prototxt), str(caffemodel))
+        except cv2.error as e:
+            raise DrakeUsError(f"OpenCV could not load the OpenPose model: "
+                               f"{str(e).strip().splitlines()[-1]}") from None
+        self._channels = OPENPOSE_PARTS[model][side]
+        self._input_height = input_height
+        self._threshold = threshold
+
+    def Detect(self, color: np.ndarray) -> JointKeypoints:
+        """color: (H, W, 3) uint8 RGB -> keypoints in its pixels."""
+        H, W = color.shape[:2]
+        in_h = self._input_height
+        in_w = int(round(in_h * W / H / 8.0)) * 8
+        blob = cv2.dnn.blobFromImage(cv2.cvtColor(color, cv2.COLOR_RGB2BGR), 1.0 / 255,
+                                     (in_w, in_h), (0, 0, 0), swapRB=False, crop=False)
+        self._net.setInput(blob)
+        out = self._net.forward()[0]
+        return DecodeHeatmaps(out, self._channels, (W, H), threshold=self._threshold)
+
+
+def ProjectPoints(p_CJ: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(N, 3) points in camera C (metres, z > 0) -> (N, 2) pixels (u, v)."""
+    p = np.atleast_2d(np.asarray(p_CJ, dtype=np.float64))
+    return np.stack([intrinsics.fx * p[:, 0] / p[:, 2] + intrinsics.cx,
+                     intrinsics.fy * p[:, 1] / p[:, 2] + intrinsics.cy], axis=1)
+
+
+@dataclasses.dataclass
+class SimulatedKeypointConfig:
+    """The simulated detector's error model (a sensor model, not a detector)."""
+
+    # Standard deviation of the Gaussian pixel error, per axis, pixels.
+    pixel_noise_px: float = 2.0
+    # Probability that a joint is missed (pixels None, confidence 0).
+    miss_probability: float = 0.0
+    # Confidence reported for a detected joint.
+    confidence: float = 0.9
+
+
+class SimulatedKeypointDetector:
+    """Projects true joint centres p_CJ (camera C, metres) with pixel noise and misses."""
+
+    def __init__(self, intrinsics: CameraIntrinsics, config: SimulatedKeypointConfig | None = None):
+        self._intrinsics = intrinsics
+        self._config = config or SimulatedKeypointConfig()
+
+    def Detect(self, p_CJ: dict, rng: np.random.Generator) -> JointKeypoints:
+        """p_CJ: name -> (3,) true joint centre in C -> noisy pixels."""
+        pixels, confidence = {}, {}
+        for name in JOINT_NAMES:
+            uv = ProjectPoints(p_CJ[name], self._intrinsics)[0]
+            uv = uv + rng.standard_normal(2) * self._config.pixel_noise_px
+            missed = rng.random() < self._config.miss_probability
+            pixels[name] = None if missed else uv
+            confidence[name] = 0.0 if missed else self._config.confidence
+        return JointKeypoints(pixels=pixels, confidence=confidence)
+
+
+def LoadJointsJson(path: "str | Path") -> JointKeypoints:
+    """Reads ``{"shoulder": [u, v], "elbow": [u, v], "wrist": [u, v]}`` (+ optional
+    ``"confidence": {name: c}``)."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DrakeUsError(f"The joints file {path} does not exist.") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DrakeUsError(f"The joints file {path} is not valid JSON ({e}).") from None
+    if not isinstance(raw, dict):
+        raise DrakeUsError(f"The joints file {path} must hold an object of joint pixels.")
+    pixels = {}
+    for name in JOINT_NAMES:
+        value = raw.get(name)
+        try:
+            p = None if value is None else np.asarray(value, dtype=np.float64).reshape(2)
+        except (TypeError, ValueError):
+            raise DrakeUsError(f"The joint '{name}' in {path} must be [u, v].") from None
+        pixels[name] = p
+    conf = raw.get("confidence", {})
+    confidence = {n: float(conf.get(n, 0.0 if pixels[n] is None else 1.0)) for n in JOINT_NAMES}
+    return JointKeypoints(pixels=pixels, confidence=confidence)
+
+
+def SaveJointsJson(path: "str | Path", keypoints: JointKeypoints) -> None:
+    """Writes keypoints in the format :func:`LoadJointsJson` reads."""
+    raw = {n: (None if p is None else [float(p[0]), float(p[1])])
+           for n, p in keypoints.pixels.items()}
+    raw["confidence"] = {n: float(c) for n, c in keypoints.confidence.items()}
+    Path(path).write_text(json.dumps(raw, indent=2) + "\n")
+
+
+@dataclasses.dataclass
+class MedialAxisConfig:
+    """The detector-free fallback's settings."""
+
+    # Pixels higher than this above the table plane belong to objects, metres.
+    min_height_m: float = 0.012
+    # Pixels higher than this are not arm (a torso, a bottle), metres.
+    max_height_m: float = 0.14
+    # Skeleton points this far (fraction of the axis length) from each end form the end segments.
+    end_fraction: float = 0.1
+
+
+class MedialAxisKeypoints:
+    """Elbow at the bend of the depth-segmented arm's medial axis; ends = wrist and shoulder.
+
+    Assumes the arm is the largest object on the table within the height band and that the
+    shoulder end is wider than the wrist end. Confidence: 0.5 for every joint (a heuristic).
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, config: MedialAxisConfig | None = None):
+        self._intrinsics = intrinsics
+        self._config = config or MedialAxisConfig()
+
+    def Detect(self, depth_m: np.ndarray) -> JointKeypoints:
+        from scipy import ndimage
+        from skimage.morphology import skeletonize
+
+        depth = CleanDepth(depth_m)
+        self._intrinsics.CheckImage(depth, "depth image")
+        plane = FitTablePlane(depth, self._intrinsics)
+        h = BackProject(depth, self._intrinsics) @ plane[:3] + plane[3]
+        c = self._config
+        blob = (h > c.min_height_m) & (h < c.max_height_m)
+        blob = cv2.morphologyEx(blob.astype(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+        n, comp = cv2.connectedComponents(blob)
+        if n < 2:
+            raise DrakeUsError("No object above the table to find an arm in.")
+        sizes = np.bincount(comp.ravel())[1:]
+        arm = comp == (1 + int(np.argmax(sizes)))
+        arm = ndimage.binary_fill_holes(arm)
+        skel = skeletonize(arm)
+        pts = np.argwhere(skel)  # (row, col)
+        if len(pts) < 10:
+            raise DrakeUsError("The object above the table is too small to be an arm.")
+        path = _LongestPath(pts)
+        ends = path[[0, -1]]
+        dist = ndimage.distance_transform_edt(arm)
+        k = max(3, int(c.end_fraction * len(path)))
+        width0 = np.median(dist[path[:k, 0], path[:k, 1]])
+        width1 = np.median(dist[path[-k:, 0], path[-k:, 1]])
+        if width0 > width1:
+            path = path[::-1]
+            ends = ends[::-1]
+        wrist, shoulder = ends[0].astype(float), ends[1].astype(float)
+        chord = shoulder - wrist
+        rel = path - wrist
+        off = np.abs(rel[:, 0] * chord[1] - rel[:, 1] * chord[0]) / (np.linalg.norm(chord) + 1e-9)
+        elbow = path[int(np.argmax(off))].astype(float)
+        uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
+        return JointKeypoints(pixels={"wrist": uv(wrist), "elbow": uv(elbow),
+                                      "shoulder": uv(shoulder)},
+                              confidence={n: 0.5 for n in JOINT_NAMES})
+
+
+def _LongestPath(pts: np.ndarray) -> np.ndarray:
+    """Longest shortest path through a skeleton's 8-connected pixels (two BFS sweeps)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, shortest_path
+
+    index = {tuple(p): i for i, p in enumerate(pts)}
+    rows, cols = [], []
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr == 0 and dc == 0:
+                continue
+            for i, p in enumerate(pts):
+                j = index.get((p[0] + dr, p[1] + dc))
+                if j is not None:
+                    rows.append(i)
+                    cols.append(j)
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(pts), len(pts))).tocsr()
+    order = breadth_first_order(g, 0, directed=False, return_predecessors=False)
+    d0 = shortest_path(g, indices=order[0], unweighted=True, directed=False)
+    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
+    da, pred = shortest_path(g, indices=a, unweighted=True, directed=False,
+                             return_predecessors=True)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
+    chain = [b]
+    while chain[-1] != a:
+        chain.append(int(pred[chain[-1]]))
+    return pts[np.array(chain[::-1])]

@@ -1,0 +1,90 @@
+"""Frames of a volunteer in the simulated station (Drake ``RgbdSensor`` + VTK), with ground truth.
+
+Used by the acceptance tests and the benchmark: the volunteer's patient model (anatomy stage)
+replaces the scenario's arm, the station renders one frame, and the label image tells the
+``upperarm`` and ``forearm`` links apart (a MultibodyPlant's render label is the body index).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from drake_us.perception.camera import CameraIntrinsics
+from drake_us.perception.keypoints import ProjectPoints
+
+
+@dataclasses.dataclass
+class StationFrame:
+    """rgb (H, W, 3) uint8; depth_m (H, W) float32 (NaN invalid); forearm_truth, upperarm_truth
+    (H, W) bool from the label image; joints_px name -> (2,); p_BJ name -> (3,) true joint
+    centres in B; X_BC RigidTransform; intrinsics."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    forearm_truth: np.ndarray
+    upperarm_truth: np.ndarray
+    joints_px: dict
+    p_BJ: dict
+    X_BC: object
+    intrinsics: CameraIntrinsics
+
+
+def _EnsureObjNormals(folder: Path) -> None:
+    """Drake's VTK renderer needs vertex normals in an OBJ; add them where a mesh lacks them."""
+    import open3d as o3d
+
+    for obj in folder.glob("*.obj"):
+        if "\nvn " in obj.read_text():
+            continue
+        mesh = o3d.io.read_triangle_mesh(str(obj))
+        mesh.compute_vertex_normals()
+        o3d.io.write_triangle_mesh(str(obj), mesh, write_vertex_normals=True)
+
+
+def StationIntrinsics(scenario) -> CameraIntrinsics:
+    """The simulated camera's intrinsics from the scenario's CameraConfig."""
+    c = scenario.camera.config
+    return CameraIntrinsics(width=c.width, height=c.height, fx=c.focal_x(), fy=c.focal_y(),
+                            cx=float(c.principal_point()[0]),
+                            cy=float(c.principal_point()[1]))
+
+
+def RenderVolunteer(subject_id: str, elbow_deg: float, work_dir: "str | Path", *,
+                    scenario_name: str = "Sim") -> StationFrame:
+    """Renders volunteer ``subject_id`` at ``elbow_deg`` in the station; ideal depth."""
+    from drake_us.atlas.anatomy import ArmModel, GetSubject
+    from drake_us.paths import DEFAULT_SCENARIO_FILE
+    from drake_us.scenario import LoadScenario
+    from drake_us.station import MakeScanStation
+
+    work_dir = Path(work_dir)
+    arm = ArmModel(GetSubject(subject_id), elbow_deg)
+    sdf = arm.WriteDrakeModel(work_dir)
+    _EnsureObjNormals(work_dir)
+    scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name=scenario_name)
+    scenario.patient.model = str(sdf)
+    station = MakeScanStation(scenario, None)
+    context = station.CreateDefaultContext()
+    image = station.GetOutputPort("camera.depth_image").Eval(context)
+    depth = np.array(image.data, dtype=np.float32).reshape(image.height(), image.width())
+    depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+    image = station.GetOutputPort("camera.label_image").Eval(context)
+    labels = np.array(image.data).reshape(image.height(), image.width())
+    image = station.GetOutputPort("camera.rgb_image").Eval(context)
+    rgb = np.array(image.data, dtype=np.uint8).reshape(image.height(), image.width(), 4)[..., :3]
+    X_BC = station.GetOutputPort("camera.X_BC").Eval(context)
+    plant = station.GetSubsystemByName("plant")
+    patient = plant.GetModelInstanceByName("patient")
+    fore = int(plant.GetBodyByName("forearm", patient).index())
+    upper = int(plant.GetBodyByName("upperarm", patient).index())
+    X_WA = scenario.patient.X_WA.GetDeterministicValue()
+    intrinsics = StationIntrinsics(scenario)
+    p_BJ = {n: X_WA @ np.asarray(p) for n, p in arm.landmarks_A.items()}
+    X_CB = X_BC.inverse()
+    joints_px = {n: ProjectPoints(X_CB @ p, intrinsics)[0] for n, p in p_BJ.items()}
+    return StationFrame(rgb=rgb, depth_m=depth, forearm_truth=labels == fore,
+                        upperarm_truth=labels == upper, joints_px=joints_px, p_BJ=p_BJ,
+                        X_BC=X_BC, intrinsics=intrinsics)

@@ -1,0 +1,240 @@
+"""Drake shells of the perception stage: ``CameraSource``, ``SimulatedKeypoints``, ``ArmPerception``.
+
+Each is a thin LeafSystem over the functional core. Nothing changes in attributes: random draws
+(depth noise, keypoint noise) are seeded by ``(seed, frame index)`` with the frame index
+``floor(t * fps)``, so the same time gives the same frame in simulation, replay and Monte Carlo.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
+
+from drake_us.errors import DrakeUsError
+from drake_us.perception.camera import CameraIntrinsics, DepthNoiseModel, ReplaySource
+from drake_us.perception.clouds import CloudConfig, MaskCloud, SegmentCloud
+from drake_us.perception.extraction import (
+    JOINT_NAMES, ArmExtractionConfig, BackProject, ExtractArm)
+from drake_us.perception.keypoints import (
+    JointKeypoints, SimulatedKeypointConfig, SimulatedKeypointDetector)
+
+
+def _DepthArray(image) -> np.ndarray:
+    return np.array(image.data, dtype=np.float32).reshape(image.height(), image.width())
+
+
+def _ColorArray(image) -> np.ndarray:
+    return np.array(image.data, dtype=np.uint8).reshape(image.height(), image.width(), -1)[..., :3]
+
+
+class CameraSource(LeafSystem):
+    """One set of camera ports whatever the camera: the station's simulated one (with the depth
+    noise model added) or a recorded folder.
+
+    .. pydrake_system::
+
+        name: CameraSource
+        input_ports:
+        - rgb_image (simulated only)
+        - depth_image (simulated only)
+        - X_BC (simulated only)
+        output_ports:
+        - color_image
+        - depth_image
+        - intrinsics
+        - X_BC
+
+    Simulated: connect the station's ``camera.rgb_image``, ``camera.depth_image`` and
+    ``camera.X_BC``; depth gets ``noise`` (None = ideal) seeded by ``(seed, floor(t * fps))``.
+    Replay: frame ``i`` is shown from ``times[i]`` on; ``X_BC`` comes from the recording's
+    ``X_BC.yaml`` or the ``X_BC`` argument.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, *, replay: ReplaySource | None = None,
+                 noise: DepthNoiseModel | None = None, seed: int = 0, fps: float = 30.0,
+                 X_BC: RigidTransform | None = None):
+        super().__init__()
+        self._intrinsics = intrinsics
+        self._replay = replay
+        self._noise = noise
+        self._seed = seed
+        self._fps = fps
+        W, H = intrinsics.width, intrinsics.height
+        if replay is None:
+            self._rgb_in = self.DeclareAbstractInputPort(
+                "rgb_image", AbstractValue.Make(ImageRgba8U(W, H)))
+            self._depth_in = self.DeclareAbstractInputPort(
+                "depth_image", AbstractValue.Make(ImageDepth32F(W, H)))
+            self._X_BC_in = self.DeclareAbstractInputPort(
+                "X_BC", AbstractValue.Make(RigidTransform()))
+        else:
+            if (replay.intrinsics.width, replay.intrinsics.height) != (W, H):
+                raise DrakeUsError("The recording's image size differs from the intrinsics.")
+            self._times = np.array([replay.Frame(i).time_s for i in range(len(replay))])
+            self._X_BC = X_BC if X_BC is not None else replay.X_BC
+            if self._X_BC is None:
+                raise DrakeUsError("The recording has no X_BC.yaml; pass X_BC.")
+        self._color_out = self.DeclareAbstractOutputPort(
+            "color_image", lambda: AbstractValue.Make(ImageRgba8U(W, H)), self._CalcColor)
+        self._depth_out = self.DeclareAbstractOutputPort(
+            "depth_image", lambda: AbstractValue.Make(ImageDepth32F(W, H)), self._CalcDepth)
+        self._intrinsics_out = self.DeclareAbstractOutputPort(
+            "intrinsics", lambda: AbstractValue.Make(intrinsics), self._CalcIntrinsics)
+        self._X_BC_out = self.DeclareAbstractOutputPort(
+            "X_BC", lambda: AbstractValue.Make(RigidTransform()), self._CalcX_BC)
+
+    def _ReplayFrame(self, context):
+        i = int(np.searchsorted(self._times, context.get_time() + 1e-9, side="right")) - 1
+        return self._replay.Frame(max(0, i))
+
+    def _CalcColor(self, context, output):
+        if self._replay is None:
+            output.set_value(self._rgb_in.Eval(context))
+            return
+        rgb = self._ReplayFrame(context).color
+        image = ImageRgba8U(rgb.shape[1], rgb.shape[0])
+        image.mutable_data[..., :3] = rgb
+        image.mutable_data[..., 3] = 255
+        output.set_value(image)
+
+    def _CalcDepth(self, context, output):
+        if self._replay is None:
+            depth = _DepthArray(self._depth_in.Eval(context))
+            if self._noise is not None:
+                frame = int(np.floor(context.get_time() * self._fps + 1e-9))
+                depth = self._noise.Apply(depth, np.random.default_rng([self._seed, frame]))
+        else:
+            depth = self._ReplayFrame(context).depth_m
+        image = ImageDepth32F(depth.shape[1], depth.shape[0])
+        # Drake marks invalid depth as 0 (too close) or inf (too far); NaN is never produced.
+        image.mutable_data[..., 0] = np.nan_to_num(depth, nan=0.0)
+        output.set_value(image)
+
+    def _CalcIntrinsics(self, context, output):
+        output.set_value(self._intrinsics)
+
+    def _CalcX_BC(self, context, output):
+        output.set_value(self._X_BC_in.Eval(context) if self._replay is None else self._X_BC)
+
+
+class SimulatedKeypoints(LeafSystem):
+    """The simulated joint detector (a sensor model): true joint centres p_BJ, projected.
+
+    .. pydrake_system::
+
+        name: SimulatedKeypoints
+        input_ports:
+        - X_BC
+        output_ports:
+        - joints
+
+    ``p_BJ``: name -> (3,) joint centres in the base (the patient is welded, so constant).
+    """
+
+    def __init__(self, p_BJ: dict, intrinsics: CameraIntrinsics, *,
+                 config: SimulatedKeypointConfig | None = None, seed: int = 0, fps: float = 30.0):
+        super().__init__()
+        self._p_BJ = {n: np.asarray(p_BJ[n], dtype=np.float64) for n in JOINT_NAMES}
+        self._detector = SimulatedKeypointDetector(intrinsics, config)
+        self._seed, self._fps = seed, fps
+        self._X_BC_in = self.DeclareAbstractInputPort("X_BC", AbstractValue.Make(RigidTransform()))
+        self._joints_out = self.DeclareAbstractOutputPort(
+            "joints", lambda: AbstractValue.Make(JointKeypoints({}, {})), self._CalcJoints)
+
+    def _CalcJoints(self, context, output):
+        X_CB = self._X_BC_in.Eval(context).inverse()
+        p_CJ = {n: X_CB @ p for n, p in self._p_BJ.items()}
+        frame = int(np.floor(context.get_time() * self._fps + 1e-9))
+        output.set_value(self._detector.Detect(p_CJ, np.random.default_rng([self._seed, frame])))
+
+
+@dataclasses.dataclass
+class ArmTarget:
+    """What the registration consumes: per-segment clouds (camera and base frames, normals) and
+    the 3D joints in the base B (metres), plus the masks for display."""
+
+    forearm: SegmentCloud
+    upperarm: SegmentCloud
+    joints_B: dict
+    forearm_mask: np.ndarray
+    upperarm_mask: np.ndarray
+
+
+def JointPositions(depth_m, intrinsics, joints_px, table_plane_C=None) -> dict:
+    """3D joints in C from their pixels: the skin point under each pixel (median depth of a 7 x 7
+    patch), moved halfway down to the table when the plane is known (an arm lying on a table has
+    its joint centres about half its thickness below the top skin)."""
+    p = BackProject(depth_m, intrinsics)
+    out = {}
+    for name, uv in joints_px.items():
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        patch = p[max(0, v - 3):v + 4, max(0, u - 3):u + 4].reshape(-1, 3)
+        patch = patch[np.isfinite(patch[:, 2])]
+        if len(patch) == 0:
+            raise DrakeUsError(f"No valid depth at the {name} pixel ({u}, {v}).")
+        q = np.median(patch, axis=0)
+        if table_plane_C is not None:
+            n, d = table_plane_C[:3], table_plane_C[3]
+            q = q - 0.5 * (n @ q + d) * n
+        out[name] = q
+    return out
+
+
+def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
+                  extraction: ArmExtractionConfig | None = None,
+                  cloud: CloudConfig | None = None) -> ArmTarget:
+    """The whole stage on one frame: masks, clouds in C and B, joints in B."""
+    result = ExtractArm(depth_m, intrinsics, joints_px, extraction)
+    fore = MaskCloud(depth_m, intrinsics, result.forearm_mask, cloud, X_BC)
+    upper = MaskCloud(depth_m, intrinsics, result.upperarm_mask, cloud, X_BC)
+    joints_C = JointPositions(depth_m, intrinsics, joints_px, result.table_plane_C)
+    joints_B = {n: X_BC @ p for n, p in joints_C.items()}
+    return ArmTarget(forearm=fore, upperarm=upper, joints_B=joints_B,
+                     forearm_mask=result.forearm_mask, upperarm_mask=result.upperarm_mask)
+
+
+class ArmPerception(LeafSystem):
+    """Depth + joint keypoints -> the registration's target clouds and 3D joints.
+
+    .. pydrake_system::
+
+        name: ArmPerception
+        input_ports:
+        - depth_image
+        - joints
+        - X_BC
+        output_ports:
+        - target
+
+    ``joints`` carries :class:`JointKeypoints` (from any detector); ``target`` an
+    :class:`ArmTarget`. Bad frames (no arm, missing joints) raise DrakeUsError on evaluation.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, *,
+                 extraction: ArmExtractionConfig | None = None,
+                 cloud: CloudConfig | None = None, min_confidence: float = 0.1):
+        super().__init__()
+        self._intrinsics = intrinsics
+        self._extraction = extraction or ArmExtractionConfig()
+        self._cloud = cloud or CloudConfig()
+        self._min_confidence = min_confidence
+        W, H = intrinsics.width, intrinsics.height
+        self._depth_in = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F(W, H)))
+        self._joints_in = self.DeclareAbstractInputPort(
+            "joints", AbstractValue.Make(JointKeypoints({}, {})))
+        self._X_BC_in = self.DeclareAbstractInputPort("X_BC", AbstractValue.Make(RigidTransform()))
+        self._target_out = self.DeclareAbstractOutputPort(
+            "target", lambda: AbstractValue.Make(None), self._CalcTarget)
+
+    def _CalcTarget(self, context, output):
+        depth = _DepthArray(self._depth_in.Eval(context))
+        joints = self._joints_in.Eval(context).Require(self._min_confidence)
+        output.set_value(ExtractTarget(depth, self._intrinsics, joints,
+                                       self._X_BC_in.Eval(context),
+                                       extraction=self._extraction, cloud=self._cloud))

@@ -1,0 +1,74 @@
+import numpy as np
+import pytest
+
+from drake_us.errors import DrakeUsError
+from drake_us.perception.keypoints import (
+    OPENPOSE_PARTS, DecodeHeatmaps, JointKeypoints, LoadJointsJson, MedialAxisKeypoints,
+    SaveJointsJson, SimulatedKeypointConfig, SimulatedKeypointDetector)
+
+
+def _Heatmaps(peaks_hw, shape, channels=19, sigma=1.5, amplitude=0.8):
+    h, w = shape
+    maps = np.zeros((channels, h, w))
+    rr, cc = np.mgrid[0:h, 0:w]
+    for c, (y, x) in peaks_hw.items():
+        maps[c] = amplitude * np.exp(-((rr - y) ** 2 + (cc - x) ** 2) / (2 * sigma ** 2))
+    return maps
+
+
+def test_heatmap_decoding_finds_subpixel_peaks():
+    left = OPENPOSE_PARTS["COCO"]["left"]
+    peaks = {left[0]: (20.3, 30.6), left[1]: (40.0, 50.5), left[2]: (60.7, 22.2)}
+    maps = _Heatmaps(peaks, (72, 80))
+    # Heatmap 80 x 72 over a 640 x 576 image: 8 pixels per heatmap cell.
+    kp = DecodeHeatmaps(maps, left, (640, 576))
+    for name, c in zip(("shoulder", "elbow", "wrist"), left):
+        y, x = peaks[c]
+        np.testing.assert_allclose(kp.pixels[name], [(x + 0.5) * 8 - 0.5, (y + 0.5) * 8 - 0.5],
+                                   atol=0.5)
+        assert kp.confidence[name] == pytest.approx(0.8, abs=0.05)
+
+
+def test_heatmap_decoding_misses_weak_joints():
+    right = OPENPOSE_PARTS["BODY_25"]["right"]
+    maps = _Heatmaps({right[0]: (5, 5), right[1]: (9, 9)}, (20, 20), channels=26)
+    maps[right[1]] *= 0.05
+    kp = DecodeHeatmaps(maps, right, (160, 160))
+    assert kp.pixels["elbow"] is None and kp.pixels["wrist"] is None
+    with pytest.raises(DrakeUsError, match="elbow"):
+        kp.Require()
+
+
+def test_simulated_detector_is_a_noise_model(bent_arm):
+    det = SimulatedKeypointDetector(bent_arm.intrinsics, SimulatedKeypointConfig(pixel_noise_px=2.0))
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(200):
+        kp = det.Detect(bent_arm.p_CJ, rng)
+        errs.append(kp.pixels["elbow"] - bent_arm.joints_px["elbow"])
+    errs = np.array(errs)
+    assert np.abs(errs.mean(0)).max() < 0.4 and np.std(errs) == pytest.approx(2.0, rel=0.15)
+    miss = SimulatedKeypointDetector(bent_arm.intrinsics, SimulatedKeypointConfig(
+        miss_probability=1.0)).Detect(bent_arm.p_CJ, rng)
+    assert all(p is None for p in miss.pixels.values())
+
+
+def test_joints_json_round_trip(tmp_path):
+    kp = JointKeypoints(pixels={"shoulder": np.array([1.0, 2.0]), "elbow": np.array([3.0, 4.0]),
+                                "wrist": None}, confidence={"shoulder": 0.9, "elbow": 0.8,
+                                                            "wrist": 0.0})
+    SaveJointsJson(tmp_path / "j.json", kp)
+    back = LoadJointsJson(tmp_path / "j.json")
+    assert back.pixels["wrist"] is None and back.confidence["elbow"] == pytest.approx(0.8)
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(DrakeUsError, match="JSON"):
+        LoadJointsJson(tmp_path / "bad.json")
+
+
+def test_medial_axis_fallback_finds_the_bend(bent_arm):
+    kp = MedialAxisKeypoints(bent_arm.intrinsics).Detect(bent_arm.depth_m)
+    j = kp.Require()
+    # The elbow is the bend (within ~1.5 arm radii), the ends are the right way round.
+    assert np.linalg.norm(j["elbow"] - bent_arm.joints_px["elbow"]) < 30
+    assert np.linalg.norm(j["shoulder"] - bent_arm.joints_px["shoulder"]) < 40
+    assert np.linalg.norm(j["wrist"] - bent_arm.joints_px["wrist"]) < 40
