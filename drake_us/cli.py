@@ -17,6 +17,7 @@ from drake_us.errors import DrakeUsError
 _COMMAND_MODULES = (
     "drake_us.station_commands",
     "drake_us.atlas.commands",
+    "drake_us.perception.commands",
 )
 
 
