@@ -1,0 +1,252 @@
+"""Initial alignment per arm segment (the paper's Sec. IV-C.1), vectorised numpy.
+
+For each segment (upper arm, forearm) the source is carried onto the target by an affine map
+``x -> c_T + F_T diag(s) F_S^T (x - c_S)``: ``F_S`` / ``F_T`` are the segments' PCA axes (the
+first along the segment, signed proximal to distal; the third is the cross-section's thin axis,
+signed towards the camera-facing side from the surface's own bulge), ``c`` the segment's
+landmark (joint) midpoint, and ``s`` the ratio of the target's to the source's extents along the
+axes. The atlas arm is straight, so its joints fix no roll about the arm axis; the roll comes from
+the surface. An optional rigid point-to-plane ICP then removes the joint-detection error.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from drake_us.errors import DrakeUsError
+from drake_us.registration.clouds import SEGMENTS, EstimateNormals, SegmentLabels, SplitPlane
+from drake_us.registration.config import AlignmentConfig
+
+_log = logging.getLogger(__name__)
+
+_SEGMENT_JOINTS = {"upperarm": ("shoulder", "elbow"), "forearm": ("elbow", "wrist")}
+
+
+@dc.dataclass
+class SegmentAlignment:
+    """Affine map of one segment: ``x_T = M[:3, :3] @ x_S + M[:3, 3]``; axes and scales for reports."""
+
+    name: str
+    M: np.ndarray  # (4, 4) affine, source frame -> target frame
+    scales: np.ndarray  # (3,) along the source's PCA axes
+    F_S: np.ndarray  # (3, 3) source PCA axes (columns)
+    F_T: np.ndarray  # (3, 3) target PCA axes (columns)
+
+
+def _SurfaceAxes(p: np.ndarray, p_prox: np.ndarray, p_dist: np.ndarray) -> np.ndarray:
+    """PCA frame (columns) of a one-sided segment surface: along, across, towards the seen side."""
+    c = p.mean(axis=0)
+    d = p - c
+    _, vec = np.linalg.eigh(d.T @ d)
+    a1 = vec[:, 2]
+    if a1 @ (p_dist - p_prox) < 0:
+        a1 = -a1
+    a3 = vec[:, 0]
+    # The seen side bulges towards the camera: in (across, thin) coordinates the surface is
+    # h ~ a + c w^2 with c < 0 when a3 points at the camera. Fit c by least squares.
+    a2 = np.cross(a3, a1)
+    w = d @ a2
+    h = d @ a3
+    A = np.stack([np.ones_like(w), w, w * w], axis=1)
+    coef, *_ = np.linalg.lstsq(A, h, rcond=None)
+    if coef[2] > 0:
+        a3 = -a3
+    a2 = np.cross(a3, a1)
+    return np.stack([a1, a2, a3], axis=1)
+
+
+def _Extents(p: np.ndarray, F: np.ndarray, percentile: float) -> np.ndarray:
+    q = p @ F
+    lo = np.percentile(q, percentile, axis=0)
+    hi = np.percentile(q, 100.0 - percentile, axis=0)
+    return np.maximum(hi - lo, 1e-6)
+
+
+def _RigidIcp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, tree: cKDTree,
+              iterations: int, max_d: float):
+    """Point-to-plane rigid ICP (damped Gauss-Newton); returns (R, t) applied after src."""
+    # Rotations are taken about the source centroid so the normal equations stay well scaled.
+    c0 = src.mean(axis=0)
+    R = np.eye(3)
+    t = c0.copy()  # x = R (src - c0) + t
+    src0 = src - c0
+    for _ in range(iterations):
+        x = src0 @ R.T + t
+        d, j = tree.query(x, distance_upper_bound=max_d)
+        ok = np.isfinite(d)
+        if ok.sum() < 30:
+            break
+        xs, q, n = x[ok], tgt[j[ok]], tgt_n[j[ok]]
+        r = np.einsum("ij,ij->i", xs - q, n)
+        J = np.concatenate([np.cross(xs - t, n), n], axis=1)
+        H = J.T @ J
+        H += 1e-6 * np.trace(H) * np.eye(6)
+        delta = -np.linalg.solve(H, J.T @ r)
+        w, dt = delta[:3], delta[3:]
+        th = np.linalg.norm(w)
+        if th > 1e-12:
+            k = w / th
+            K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+            dR = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+        else:
+            dR = np.eye(3)
+        R = dR @ R
+        t = t + dt
+        if th < 1e-5 and np.linalg.norm(dt) < 1e-6:
+            break
+    # x = R src + (t - R c0)
+    return R, t - R @ c0
+
+
+def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: dict,
+                  config: AlignmentConfig, *, n_T: np.ndarray | None = None
+                  ) -> dict[str, SegmentAlignment]:
+    """Per-segment initial alignment of a one-sided source onto a one-sided target.
+
+    Args:
+        p_S: (N, 3) source points (camera-facing part), source frame, m.
+        joints_S: source joints (shoulder, elbow, wrist), source frame.
+        p_T: (M, 3) target points, target frame, m.
+        joints_T: target joints, target frame.
+        n_T: optional (M, 3) target normals (for the ICP; estimated if None).
+    Returns:
+        ``{"upperarm": SegmentAlignment, "forearm": SegmentAlignment}``.
+    """
+    lab_S = SegmentLabels(p_S, joints_S)
+    lab_T = SegmentLabels(p_T, joints_T)
+    out = {}
+    for k, seg in enumerate(SEGMENTS):
+        prox, dist = _SEGMENT_JOINTS[seg]
+        s_pts = p_S[lab_S == k]
+        t_pts = p_T[lab_T == k]
+        if len(s_pts) < 50 or len(t_pts) < 50:
+            raise DrakeUsError(
+                f"the {seg} has too few points ({len(s_pts)} source, {len(t_pts)} target) between "
+                "its joints: check the joints and the cloud.")
+        F_S = _SurfaceAxes(s_pts, joints_S[prox], joints_S[dist])
+        F_T = _SurfaceAxes(t_pts, joints_T[prox], joints_T[dist])
+        c_S = 0.5 * (joints_S[prox] + joints_S[dist])
+        c_T = 0.5 * (joints_T[prox] + joints_T[dist])
+        if config.scale_by_bounding_box:
+            s = _Extents(t_pts, F_T, config.extent_percentile) / _Extents(
+                s_pts, F_S, config.extent_percentile)
+            if config.thin_axis_like_wide_axis:
+                s[2] = s[1]
+            s = np.clip(s, config.min_scale, config.max_scale)
+        else:
+            s = np.ones(3)
+        L = F_T @ np.diag(s) @ F_S.T
+        M = np.eye(4)
+        M[:3, :3] = L
+        M[:3, 3] = c_T - L @ c_S
+        if config.icp_iterations > 0:
+            tree = cKDTree(t_pts)
+            tn = EstimateNormals(t_pts, 16, tree) if n_T is None else n_T[lab_T == k]
+            x = s_pts @ L.T + M[:3, 3]
+            R, t = _RigidIcp(x, t_pts, tn, tree, config.icp_iterations, config.icp_max_distance_m)
+            M2 = np.eye(4)
+            M2[:3, :3] = R
+            M2[:3, 3] = t
+            M = M2 @ M
+        _log.debug("segment %s scales %s", seg, s)
+        out[seg] = SegmentAlignment(seg, M, s, F_S, F_T)
+    return out
+
+
+def _Rotate(v: np.ndarray, k: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotates rows of v (N, 3) about unit axis k by angle (N,)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    return v * c + np.cross(k, v) * s + np.outer(v @ k, k) * (1 - c)
+
+
+def _FilletMap(points, joints_S, Mu, Mf, bend_radius_m):
+    """Positions of source points mapped through a bent elbow, or None if it does not apply.
+
+    The straight source's axis (shoulder -> wrist) is bent onto the target's two segment axes
+    joined by a circular fillet of radius ``bend_radius_m`` tangent to both (soft tissue bends
+    round the elbow rather than folding at a point). A point at axial distance sigma from the
+    elbow inside the fillet's span |sigma| <= t = r tan(phi / 2) is slid to the span's end along
+    the axis, mapped by that segment's affine, and rotated about the fillet's centre by its share
+    of the bend angle phi; the two ends' results are blended by a smoothstep so the map is
+    continuous even when the two segment maps disagree at the elbow.
+    """
+    S, E, W = joints_S["shoulder"], joints_S["elbow"], joints_S["wrist"]
+    d = W - S
+    d /= np.linalg.norm(d)
+    du = (E - S) / np.linalg.norm(E - S)
+    if du @ d < np.cos(np.deg2rad(10.0)):
+        return None  # the source itself is bent: blend skinning instead
+    u_dir = Mu[:3, :3] @ d
+    f_dir = Mf[:3, :3] @ d
+    u_dir /= np.linalg.norm(u_dir)
+    f_dir /= np.linalg.norm(f_dir)
+    k = np.cross(u_dir, f_dir)
+    sphi = np.linalg.norm(k)
+    phi = float(np.arctan2(sphi, u_dir @ f_dir))
+    if phi < np.deg2rad(2.0):
+        return None
+    k /= sphi
+    t = bend_radius_m * np.tan(0.5 * phi)
+    t = min(t, 0.4 * min(np.linalg.norm(E - S), np.linalg.norm(W - E)))
+    sigma = (points - E) @ d
+    out = np.where((sigma <= 0)[:, None], points @ Mu[:3, :3].T + Mu[:3, 3],
+                   points @ Mf[:3, :3].T + Mf[:3, 3])
+    arc = np.abs(sigma) < t
+    if not np.any(arc):
+        return out
+    p, sg = points[arc], sigma[arc]
+    lam = (sg + t) / (2 * t)
+    n_u = f_dir - (f_dir @ u_dir) * u_dir
+    n_u /= np.linalg.norm(n_u)
+    n_f = -u_dir + (u_dir @ f_dir) * f_dir
+    n_f /= np.linalg.norm(n_f)
+    q_u = (p - (sg + t)[:, None] * d) @ Mu[:3, :3].T + Mu[:3, 3]
+    O_u = (E - t * d) @ Mu[:3, :3].T + Mu[:3, 3] + bend_radius_m * n_u
+    from_u = O_u + _Rotate(q_u - O_u, k, lam * phi)
+    q_f = (p + (t - sg)[:, None] * d) @ Mf[:3, :3].T + Mf[:3, 3]
+    O_f = (E + t * d) @ Mf[:3, :3].T + Mf[:3, 3] + bend_radius_m * n_f
+    from_f = O_f + _Rotate(q_f - O_f, k, -(1.0 - lam) * phi)
+    w = lam * lam * (3 - 2 * lam)
+    out[arc] = (1 - w)[:, None] * from_u + w[:, None] * from_f
+    return out
+
+
+def ApplyAlignment(points: np.ndarray, joints_S: dict, alignments: dict[str, SegmentAlignment],
+                   normals: np.ndarray | None = None, *, blend_m: float = 0.0,
+                   bend_radius_m: float = 0.0):
+    """Maps source points (and normals) by their segments' affines; returns ``(p, n or None)``.
+
+    With ``bend_radius_m`` > 0 and a straight source, positions near the elbow follow a circular
+    fillet (see _FilletMap). Otherwise, within ``blend_m`` of the source's elbow bisector plane
+    the two maps are blended linearly (smoothstep weight on the signed distance), as linear
+    blend skinning bends a limb. Normals are always blended that way, then re-estimated by the
+    caller where it matters.
+    """
+    e, b = SplitPlane(joints_S)
+    sd = (points - e) @ b  # > 0 on the upper arm
+    if blend_m > 0:
+        x = np.clip(0.5 + 0.5 * sd / blend_m, 0.0, 1.0)
+        w_up = x * x * (3 - 2 * x)
+    else:
+        w_up = (sd > 0).astype(float)
+    Mu, Mf = alignments["upperarm"].M, alignments["forearm"].M
+    p = None
+    if bend_radius_m > 0:
+        p = _FilletMap(points, joints_S, Mu, Mf, bend_radius_m)
+    if p is None:
+        pu = points @ Mu[:3, :3].T + Mu[:3, 3]
+        pf = points @ Mf[:3, :3].T + Mf[:3, 3]
+        p = w_up[:, None] * pu + (1 - w_up[:, None]) * pf
+    n = None
+    if normals is not None:
+        nu = normals @ np.linalg.inv(Mu[:3, :3])  # inverse transpose for normals
+        nf = normals @ np.linalg.inv(Mf[:3, :3])
+        nu /= np.linalg.norm(nu, axis=1, keepdims=True)
+        nf /= np.linalg.norm(nf, axis=1, keepdims=True)
+        n = w_up[:, None] * nu + (1 - w_up[:, None]) * nf
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return p, n

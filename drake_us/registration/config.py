@@ -1,0 +1,158 @@
+"""Every parameter of the registration stage, as dataclasses loadable from YAML.
+
+``LoadRegistrationConfig(path)`` reads a YAML file through ``pydrake.common.yaml.yaml_load_typed``;
+keys that are left out keep the defaults documented here. Lengths are metres unless a field says it
+is a multiple of the mean edge length of the source's k-nearest-neighbour graph.
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
+
+import dataclasses as dc
+from pathlib import Path
+
+from drake_us.errors import DrakeUsError
+
+
+@dc.dataclass
+class InputConfig:
+    """Checks on the clouds and joints, and the source sub-sampling."""
+
+    # Fewest finite points a cloud must keep after NaN removal.
+    min_points: int = 100
+    # A joint farther than this from every point of its cloud is refused (a detection far off).
+    max_joint_distance_m: float = 0.10
+    # Voxel size (m) the source is reduced to before the deformation graph is built; the source's
+    # mean kNN edge length is then about this, which fixes the node radius (see NonRigidConfig).
+    source_voxel_m: float = 0.003
+    # Voxel size (m) the target is reduced to for nearest-point queries; 0 keeps every point.
+    target_voxel_m: float = 0.0015
+    # Direction in the source frame that faced the camera when the source was imaged. For the
+    # atlas this is frame A's +z (the arm lies palm up on the table, camera above); only its sign
+    # relative to the surface's own PCA axes is used, the roll itself comes from the surface.
+    source_up: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Source points whose outward normal makes more than this angle (deg) with ``source_up`` are
+    # dropped: the target is one-sided (what the camera sees), so the source is made one-sided too.
+    source_visible_max_angle_deg: float = 90.0
+
+
+@dc.dataclass
+class AlignmentConfig:
+    """Initial alignment per segment (upper arm, forearm), after the paper's Sec. IV-C.1."""
+
+    # Scale the source along its PCA axes by the ratio of the target's and source's bounding-box
+    # extents in those axes (the paper's patient-size compensation).
+    scale_by_bounding_box: bool = True
+    # Scale the cross-section's thin (camera-facing) axis like its wide axis instead of by its own
+    # extent: a one-sided view's depth depends on where the camera stands, not on the arm's
+    # thickness, so that extent would mis-scale a target seen from another viewpoint.
+    thin_axis_like_wide_axis: bool = True
+    # Across the elbow the two segment maps are blended (linear blend skinning) over this distance
+    # on either side of the elbow's bisector plane, so the initial source bends smoothly instead
+    # of tearing open on the outer side and overlapping on the inner side; 0 = hard split.
+    elbow_blend_m: float = 0.04
+    # With a straight source, the elbow is bent along a circular fillet of this radius tangent
+    # to both segment axes instead (soft tissue rounds the flexed elbow; about the forearm's
+    # thickness); 0 = blend skinning only.
+    elbow_bend_radius_m: float = 0.06
+    # Bounding-box extents are taken between these percentiles of the projected points (robust to
+    # noise and stray points); 0/100 would be the plain bounding box.
+    extent_percentile: float = 1.0
+    # Clamp of each per-axis scale factor (a factor outside it means bad joints or a bad cloud).
+    min_scale: float = 0.6
+    max_scale: float = 1.6
+    # Rigid ICP iterations per segment after the landmark overlay (0 = the paper's landmark
+    # overlay only). Detected joints are off by about a centimetre; a few point-to-plane
+    # iterations put the segment on the surface before the non-rigid stage.
+    icp_iterations: int = 0
+    # Correspondences farther than this (m) are ignored by that ICP.
+    icp_max_distance_m: float = 0.03
+
+
+@dc.dataclass
+class NonRigidConfig:
+    """Robust non-rigid registration after Yao et al., CVPR 2020 (Fast_RNRR)."""
+
+    # Neighbours per point in the source's kNN graph, on which geodesic distances are taken.
+    knn: int = 8
+    # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5;
+    # the paper's arm code used 20 (about 26 mm, ~42 nodes on the forearm). 8 with a 3 mm source
+    # voxel gives R ~ 30 mm.
+    node_radius_factor: float = 8.0
+    # A point is influenced by every node within weight_radius_factor x R (geodesic), with weight
+    # (1 - (d / (weight_radius_factor R))^2)^3, normalised per point.
+    weight_radius_factor: float = 2.0
+    # Weight of the smoothness term L_reg (between neighbouring nodes), per unit of the normalised
+    # alignment term.
+    alpha_reg: float = 10.0
+    # Weight of the rigidity term L_rot (distance of each node's affine part from SO(3)).
+    alpha_rot: float = 1.0
+    # Initial Welsch parameter nu = nu_init_factor x the nu_init_percentile-th percentile of the
+    # initial closest-point distances, never below the floor. Fast_RNRR uses the median (50); the
+    # elbow of a straight atlas bent by two segment maps is off by a centimetre over a small part
+    # of the arm, which the median does not see.
+    nu_init_factor: float = 3.0
+    nu_init_percentile: float = 50.0
+    # Welsch nu floor = nu_min_factor x mean kNN edge length (Fast_RNRR: one half).
+    nu_min_factor: float = 0.5
+    # nu is multiplied by this after each round (Fast_RNRR halves it).
+    nu_decay: float = 0.5
+    # At most this many rounds of nu.
+    max_rounds: int = 8
+    # L-BFGS iterations per round, at most.
+    max_iterations: int = 40
+    # L-BFGS memory (Fast_RNRR: 5).
+    lbfgs_memory: int = 5
+    # Backtracking line search: at most this many halvings before the step is refused.
+    max_line_search: int = 12
+    # Armijo sufficient-decrease constant.
+    armijo_c: float = 1e-4
+    # A round stops when no deformed source point moved more than this (m) in one iteration.
+    point_tolerance_m: float = 2e-5
+    # Correspondences farther than prune_factor x nu, or than prune_max_m, are dropped.
+    prune_factor: float = 3.0
+    prune_max_m: float = 0.03
+    # Correspondences whose target normal makes more than this angle (deg) with the deformed
+    # source normal are dropped (0 or >= 180 disables).
+    prune_normal_angle_deg: float = 60.0
+    # The registration is reported as not converged if, at the end, fewer than this fraction of
+    # the source points have a target point within 2 nu_min + 2 mm.
+    min_inlier_fraction: float = 0.5
+
+
+@dc.dataclass
+class ProbePoseConfig:
+    """Trajectory transfer onto the target surface and probe orientation."""
+
+    # Target points used for the local plane a transferred point is snapped to.
+    snap_neighbours: int = 30
+    # Gaussian smoothing (m of arc length, one sigma) of normals and scan directions along the path.
+    smoothing_sigma_m: float = 0.010
+    # The paper's path starts this fraction of the upper arm from the shoulder and runs across the
+    # elbow to the wrist; used when the path is taken from the atlas's vessel trajectory.
+    upper_arm_start_fraction: float = 1.0 / 3.0
+
+
+@dc.dataclass
+class RegistrationConfig:
+    """All registration parameters; see the nested dataclasses."""
+
+    input: InputConfig = dc.field(default_factory=InputConfig)
+    alignment: AlignmentConfig = dc.field(default_factory=AlignmentConfig)
+    nonrigid: NonRigidConfig = dc.field(default_factory=NonRigidConfig)
+    probe: ProbePoseConfig = dc.field(default_factory=ProbePoseConfig)
+
+
+def LoadRegistrationConfig(path: "str | Path | None" = None) -> RegistrationConfig:
+    """Reads a RegistrationConfig from YAML (omitted keys keep their defaults); None -> defaults."""
+    if path is None:
+        return RegistrationConfig()
+    from pydrake.common.yaml import yaml_load_typed
+
+    path = Path(path)
+    if not path.is_file():
+        raise DrakeUsError(f"registration config {path} does not exist.")
+    try:
+        return yaml_load_typed(schema=RegistrationConfig, filename=str(path))
+    except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError with a long message
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise DrakeUsError(f"registration config {path} is invalid: {first}") from None

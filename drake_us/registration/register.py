@@ -1,0 +1,137 @@
+"""The whole registration: atlas (source) path onto a patient's camera cloud (target).
+
+``RegisterArm(source, target, path_S, config)`` checks the inputs, makes the source one-sided,
+aligns each segment (alignment.py), deforms the source non-rigidly (nonrigid.py), carries every
+path point with the deformation, snaps it onto the target surface and computes probe poses
+(probe_poses.py). Source quantities are in the source frame S, everything returned in the
+target frame T (the camera's, or the robot base if the cloud was expressed there).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from drake_us.errors import DrakeUsError
+from drake_us.registration.alignment import AlignSegments, ApplyAlignment, SegmentAlignment
+from drake_us.registration.clouds import (CheckCloud, CheckJoints, ClosestPointOnJointLine,
+                                          EstimateNormals, LocalPlanes, VoxelDown)
+from drake_us.registration.config import RegistrationConfig
+from drake_us.registration.nonrigid import NonRigidResult, RegisterNonRigid
+from drake_us.registration.probe_poses import ProbePoses, SnapToSurface
+
+_log = logging.getLogger(__name__)
+
+
+@dc.dataclass
+class ArmCloud:
+    """A surface point cloud of an arm with its joints, one frame, metres."""
+
+    points: np.ndarray  # (N, 3)
+    joints: dict  # shoulder/elbow/wrist -> (3,)
+    normals: np.ndarray | None = None  # (N, 3) outward unit normals, optional
+
+
+@dc.dataclass
+class RegistrationResult:
+    """Transferred path in the target frame T."""
+
+    path_T: np.ndarray  # (K, 3) path points on the target surface, same order as the input
+    normals_T: np.ndarray  # (K, 3) outward surface normals there
+    poses_T: np.ndarray  # (K, 7) X_TP as x, y, z, qw, qx, qy, qz
+    initial_path_T: np.ndarray  # (K, 3) the path after the initial alignment only, snapped
+    alignments: dict[str, SegmentAlignment]
+    nonrigid: NonRigidResult
+    converged: bool
+    message: str
+    seconds: float
+
+
+def _OrientOutward(p, n, joints):
+    axis = ClosestPointOnJointLine(p, joints)
+    sign = np.sign(np.einsum("ij,ij->i", p - axis, n))
+    sign[sign == 0] = 1.0
+    return n * sign[:, None]
+
+
+def CheckPath(path_S: np.ndarray) -> np.ndarray:
+    """Returns the path as a finite (K, 3) float array, K >= 2, or raises DrakeUsError."""
+    path = np.asarray(path_S, dtype=float)
+    if path.ndim != 2 or path.shape[1] != 3:
+        raise DrakeUsError(f"the path must be (K, 3) points x, y, z, got shape {path.shape}.")
+    if len(path) < 2:
+        raise DrakeUsError("the path needs at least two points.")
+    if not np.all(np.isfinite(path)):
+        raise DrakeUsError("the path has non-finite coordinates.")
+    return path
+
+
+def PrepareSource(source: ArmCloud, config: RegistrationConfig):
+    """Checked, reduced, one-sided source: ``(p (N,3), n (N,3), joints)`` in S."""
+    ic = config.input
+    p, n = CheckCloud(source.points, "source", min_points=ic.min_points, normals=source.normals)
+    joints = CheckJoints(source.joints, "source", p, max_distance_m=ic.max_joint_distance_m)
+    p, n, _ = VoxelDown(p, ic.source_voxel_m, n)
+    if n is None:
+        n = _OrientOutward(p, EstimateNormals(p, 16), joints)
+    up = np.asarray(ic.source_up, float)
+    if up.shape != (3,) or np.linalg.norm(up) < 1e-9:
+        raise DrakeUsError("input.source_up must be a nonzero 3-vector.")
+    up /= np.linalg.norm(up)
+    keep = n @ up >= np.cos(np.deg2rad(ic.source_visible_max_angle_deg))
+    if keep.sum() < ic.min_points:
+        raise DrakeUsError(
+            f"only {int(keep.sum())} source points face input.source_up {list(up)}: wrong up axis?")
+    return p[keep], n[keep], joints
+
+
+def PrepareTarget(target: ArmCloud, config: RegistrationConfig):
+    """Checked, reduced target with outward normals: ``(p, n, joints)`` in T."""
+    ic = config.input
+    p, _ = CheckCloud(target.points, "target", min_points=ic.min_points)
+    joints = CheckJoints(target.joints, "target", p, max_distance_m=ic.max_joint_distance_m)
+    p, _, _ = VoxelDown(p, ic.target_voxel_m)
+    if len(p) < ic.min_points:
+        raise DrakeUsError(f"target cloud has only {len(p)} distinct points after reduction.")
+    n = _OrientOutward(p, EstimateNormals(p, 16), joints)
+    return p, n, joints
+
+
+def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
+                config: RegistrationConfig | None = None) -> RegistrationResult:
+    """Carries ``path_S`` (K, 3), points on the source surface in S, onto the target.
+
+    Raises DrakeUsError for bad input; a registration that does not converge is returned with
+    ``converged`` False and a ``message`` (callers that drive a robot must check it).
+    """
+    config = config or RegistrationConfig()
+    t0 = time.perf_counter()
+    path = CheckPath(path_S)
+    pS, nS, jS = PrepareSource(source, config)
+    pT, nT, jT = PrepareTarget(target, config)
+    alignments = AlignSegments(pS, jS, pT, jT, config.alignment, n_T=nT)
+    # The path rides along as extra graph vertices that take no part in the alignment term.
+    topo = np.concatenate([pS, path])
+    _, pn = LocalPlanes(pS, path, 16)
+    pn = _OrientOutward(path, pn, jS)
+    v, vn = ApplyAlignment(topo, jS, alignments, np.concatenate([nS, pn]),
+                           blend_m=config.alignment.elbow_blend_m,
+                           bend_radius_m=config.alignment.elbow_bend_radius_m)
+    data_mask = np.zeros(len(topo), bool)
+    data_mask[: len(pS)] = True
+    nr = RegisterNonRigid(v, topo, pT, config.nonrigid, data_mask=data_mask, v_normals=vn,
+                          target_normals=nT)
+    tree = cKDTree(pT)
+    k = config.probe.snap_neighbours
+    path_def = nr.deformed[len(pS):] if np.all(np.isfinite(nr.deformed)) else v[len(pS):]
+    q, n = SnapToSurface(path_def, pT, jT, k, tree)
+    q0, _ = SnapToSurface(v[len(pS):], pT, jT, k, tree)
+    poses = ProbePoses(q, n, config.probe.smoothing_sigma_m)
+    dt = time.perf_counter() - t0
+    _log.info("registration: %s (%d rounds, %d iterations, %.2f s)", nr.message, nr.rounds,
+              nr.iterations, dt)
+    return RegistrationResult(q, n, poses, q0, alignments, nr, nr.converged, nr.message, dt)

@@ -1,0 +1,116 @@
+"""RegistrationSystem: the Drake shell around RegisterArm (register.py)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from drake_us.errors import DrakeUsError
+from drake_us.registration.config import RegistrationConfig
+from drake_us.registration.probe_poses import PosesToRigidTransforms
+from drake_us.registration.register import ArmCloud, RegisterArm
+
+_log = logging.getLogger(__name__)
+
+
+@dc.dataclass
+class RegistrationState:
+    """What the system holds between requests (its abstract state)."""
+
+    request: float = 0.0  # the request counter the current result answers
+    poses: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 7)))  # (K, 7) X_BP
+    converged: bool = False
+    message: str = "no request yet"
+
+
+class RegistrationSystem(LeafSystem):
+    """Registers the atlas onto the patient's cloud once per request; outputs the probe path.
+
+    .. pydrake_system::
+
+        name: RegistrationSystem
+        input_ports:
+        - target_cloud
+        - target_joints
+        - request
+        output_ports:
+        - probe_path
+        - probe_path_array
+        - converged
+
+    ``target_cloud``: abstract, an (N, 3) numpy array or an ``open3d.geometry.PointCloud`` of the
+    arm in the robot base B (camera points already mapped by X_BC), metres. ``target_joints``:
+    abstract dict shoulder/elbow/wrist -> (3,) in B. ``request``: vector (1,), a counter; whenever
+    its value differs from the one the held result answers, the registration runs in a per-step
+    unrestricted update (between control ticks, never in an output callback) and the result is
+    stored in abstract state. ``probe_path``: abstract ``list[RigidTransform]`` X_BP along the
+    scan; ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz``; ``converged``: vector
+    (1,), 1 when the held result converged (an empty path otherwise). Bad input does not stop the
+    simulation: the path becomes empty and ``converged`` 0, with the reason logged.
+    """
+
+    def __init__(self, source: ArmCloud, path_S: np.ndarray,
+                 config: RegistrationConfig | None = None):
+        super().__init__()
+        self._source = source
+        self._path_S = np.asarray(path_S, float)
+        self._config = config or RegistrationConfig()
+        self._cloud_port = self.DeclareAbstractInputPort("target_cloud",
+                                                         AbstractValue.Make(np.zeros((0, 3))))
+        self._joints_port = self.DeclareAbstractInputPort("target_joints",
+                                                          AbstractValue.Make(dict()))
+        self._request_port = self.DeclareVectorInputPort("request", 1)
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(RegistrationState()))
+        self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybeRegister)
+        self._path_port = self.DeclareAbstractOutputPort(
+            "probe_path", lambda: AbstractValue.Make(list()), self._CalcProbePath,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self._array_port = self.DeclareAbstractOutputPort(
+            "probe_path_array", lambda: AbstractValue.Make(np.zeros((0, 7))),
+            self._CalcProbePathArray,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+        self._converged_port = self.DeclareVectorOutputPort(
+            "converged", 1, self._CalcConverged,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
+
+    def _MaybeRegister(self, context, state):
+        held = context.get_abstract_state(self._state_index).get_value()
+        if not self._request_port.HasValue(context):
+            return EventStatus.DidNothing()
+        request = float(self._request_port.Eval(context)[0])
+        if request == held.request:
+            return EventStatus.DidNothing()
+        new = RegistrationState(request=request)
+        try:
+            cloud = self._cloud_port.Eval(context)
+            if hasattr(cloud, "points"):
+                cloud = np.asarray(cloud.points)
+            joints = self._joints_port.Eval(context)
+            result = RegisterArm(self._source, ArmCloud(np.asarray(cloud, float), joints),
+                                 self._path_S, self._config)
+            new.converged = bool(result.converged)
+            new.message = result.message
+            if result.converged:
+                new.poses = result.poses_T
+        except DrakeUsError as e:
+            new.message = str(e)
+        if not new.converged:
+            _log.warning("registration request %g failed: %s", request, new.message)
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _Held(self, context) -> RegistrationState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _CalcProbePath(self, context, output):
+        output.set_value(PosesToRigidTransforms(self._Held(context).poses))
+
+    def _CalcProbePathArray(self, context, output):
+        output.set_value(self._Held(context).poses.copy())
+
+    def _CalcConverged(self, context, output):
+        output.SetAtIndex(0, 1.0 if self._Held(context).converged else 0.0)
