@@ -107,10 +107,11 @@ def _WriteVtk(path: Path, V: np.ndarray, T: np.ndarray) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def _WriteObj(path: Path, V: np.ndarray, F: np.ndarray) -> None:
-    lines = ["# drake_us arm skin (metres, frame A)"]
+def _WriteObj(path: Path, V: np.ndarray, F: np.ndarray, N: np.ndarray) -> None:
+    lines = ["# drake_us arm skin (metres, frame A), smooth analytic vertex normals"]
     lines += [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in V]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in N]
+    lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in F + 1]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -150,8 +151,8 @@ def WriteDrakeModel(model, out_dir: Path) -> Path:
     links = []
     rgba = " ".join(f"{c:g}" for c in SKIN_RGBA)
     for name, (lo, hi) in parts.items():
-        Vs, Fs = model._TubeSurface(lo, hi, 2.0e-3, 128)
-        _WriteObj(out_dir / f"{name}.obj", Vs, Fs)
+        Vs, Fs, Ns = model._TubeSurface(lo, hi, 2.0e-3, 128, flat_caps=True)
+        _WriteObj(out_dir / f"{name}.obj", Vs, Fs, Ns)
         Vt, Tt = TetMesh(model, lo, hi)
         _WriteVtk(out_dir / f"{name}.vtk", Vt, Tt)
         links.append(f"""    <link name="{name}">
@@ -182,6 +183,12 @@ def WriteDrakeModel(model, out_dir: Path) -> Path:
       <parent>upperarm</parent>
       <child>forearm</child>
     </joint>
+    <!-- The two segments share the elbow cut face: never let them collide with each other. -->
+    <drake:collision_filter_group name="arm_segments">
+      <drake:member>upperarm</drake:member>
+      <drake:member>forearm</drake:member>
+      <drake:ignored_collision_filter_group>arm_segments</drake:ignored_collision_filter_group>
+    </drake:collision_filter_group>
   </model>
 </sdf>
 """

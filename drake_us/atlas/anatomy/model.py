@@ -407,35 +407,60 @@ class ArmModel:
         tangent = tangent[0] / np.linalg.norm(tangent[0])
         return p, np.tile(sign * tangent, (len(p), 1))
 
-    def _TubeSurface(self, sigma_lo: float, sigma_hi: float, step_m: float, num_theta: int):
-        """Closed, outward-oriented triangle mesh of the skin between two rest arc lengths."""
+    def _TubeSurface(self, sigma_lo: float, sigma_hi: float, step_m: float, num_theta: int, *,
+                     flat_caps: bool = False):
+        """Closed, outward-oriented triangle mesh of the skin between two rest arc lengths.
+
+        Returns vertices (V, 3), triangles (T, 3) and unit vertex normals (V, 3). With
+        ``flat_caps`` the cap rims are separate vertices carrying the cap normal (for rendering:
+        sharp edges at the cuts); otherwise the mesh is watertight with shared rim vertices.
+        """
         num_s = max(2, int(math.ceil((sigma_hi - sigma_lo) / step_m)) + 1)
         sigma = np.linspace(sigma_lo, sigma_hi, num_s)
-        rings, _ = self._SkinRings(sigma, num_theta)
-        verts = [rings.reshape(-1, 3)]
+        rings, theta = self._SkinRings(sigma, num_theta)
         S, T = num_s, num_theta
+        SG, TH = np.meshgrid(sigma, theta, indexing="ij")
+        verts = [rings.reshape(-1, 3)]
+        normals = [self._SkinNormals(SG, TH).reshape(-1, 3)]
         idx = np.arange(S * T).reshape(S, T)
         i0, j0 = np.meshgrid(np.arange(S - 1), np.arange(T), indexing="ij")
         j1 = (j0 + 1) % T
         a, b, c, d = idx[i0, j0], idx[i0 + 1, j0], idx[i0 + 1, j1], idx[i0, j1]
         tris = [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
-        centres = self.FromTube(np.array([sigma_lo, sigma_hi]), [0.0, 0.0], [0.0, 0.0])
-        c0, c1 = S * T, S * T + 1
-        verts.append(centres)
+        count = S * T
         j = np.arange(T)
-        tris.append(np.stack([np.full(T, c0), idx[0, j], idx[0, (j + 1) % T]], -1))
-        tris.append(np.stack([np.full(T, c1), idx[-1, (j + 1) % T], idx[-1, j]], -1))
+        for end, sign in ((0, -1.0), (-1, 1.0)):
+            sg = sigma[end]
+            centre = self.FromTube(np.array([sg]), [0.0], [0.0])
+            ahead = self.FromTube(np.array([sg + 1e-5]), [0.0], [0.0]) - self.FromTube(np.array([sg - 1e-5]), [0.0], [0.0])
+            n_cap = sign * ahead[0] / np.linalg.norm(ahead[0])
+            if flat_caps:
+                rim = count + 1 + j
+                verts += [centre, rings[end]]
+                normals.append(np.tile(n_cap, (T + 1, 1)))
+                added = T + 1
+            else:
+                rim = idx[end, j]
+                verts.append(centre)
+                normals.append(n_cap[None])
+                added = 1
+            rim_next = rim[(j + 1) % T]
+            fan = np.stack([np.full(T, count), rim, rim_next], -1)
+            tris.append(fan if end == 0 else fan[:, ::-1])
+            count += added
         V = np.concatenate(verts)
+        N = np.concatenate(normals)
         F = np.concatenate(tris).astype(np.int64)
         # Orient outward: a closed mesh has positive signed volume when its normals point out.
         vol = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0
         if vol < 0:
             F = F[:, ::-1].copy()
-        return V, F
+        return V, F, N
 
     def SkinMesh(self, step_m: float = 2.0e-3, num_theta: int = 128):
         """Closed skin surface: vertices (V, 3) in A, metres, and outward triangles (T, 3) int."""
-        return self._TubeSurface(self.sigma_min, self.sigma_max, step_m, num_theta)
+        V, F, _ = self._TubeSurface(self.sigma_min, self.sigma_max, step_m, num_theta)
+        return V, F
 
     # ----------------------------------------------------------------------------------------
     # Rasterising and Drake model (implemented in sibling modules).

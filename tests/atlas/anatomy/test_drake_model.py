@@ -48,6 +48,8 @@ def test_patient_sdf_loads_with_compliant_contact(tmp_path, elbow_deg):
     inspector = query.inspector()
     fore_ids = plant.GetCollisionGeometriesForBody(fore)
     assert {surfaces[0].id_M(), surfaces[0].id_N()} & set(fore_ids)
+    (upper_id,) = plant.GetCollisionGeometriesForBody(upper)
+    assert inspector.CollisionFiltered(upper_id, fore_ids[0])
     # Separate skin-coloured visuals per link, so a label image tells the segments apart.
     for body in (upper, fore):
         (visual,) = plant.GetVisualGeometriesForBody(body) if hasattr(plant, "GetVisualGeometriesForBody") else \
@@ -65,3 +67,16 @@ def test_unwritable_folder_is_refused(tmp_path):
     blocker.write_text("x")
     with pytest.raises(DrakeUsError):
         ArmModel("V1", 150.0).WriteDrakeModel(blocker / "sub")
+
+
+def test_visual_meshes_have_outward_vertex_normals(tmp_path):
+    ArmModel("V1", 130.0).WriteDrakeModel(tmp_path)
+    for name in ("upperarm", "forearm"):
+        lines = (tmp_path / f"{name}.obj").read_text().splitlines()
+        V = np.array([[float(x) for x in l.split()[1:]] for l in lines if l.startswith("v ")])
+        N = np.array([[float(x) for x in l.split()[1:]] for l in lines if l.startswith("vn ")])
+        F = np.array([[int(t.split("//")[0]) - 1 for t in l.split()[1:]] for l in lines if l.startswith("f ")])
+        assert len(V) == len(N) and np.allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-5)
+        face_n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        agree = np.einsum("ij,ij->i", face_n, N[F].mean(axis=1)) > 0
+        assert agree.mean() > 0.999
