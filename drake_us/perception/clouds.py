@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 
 from drake_us.errors import DrakeUsError
-from drake_us.perception.camera import CameraIntrinsics
+from drake_us.perception.camera import CameraIntrinsics, CleanDepth
 from drake_us.perception.extraction import BackProject
 
 
@@ -46,7 +46,7 @@ def MaskCloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarra
     import open3d as o3d
 
     config = config or CloudConfig()
-    p = BackProject(depth_m, intrinsics)[mask]
+    p = BackProject(CleanDepth(depth_m), intrinsics)[mask]
     p = p[np.isfinite(p[:, 2])].astype(np.float64)
     if len(p) < 10:
         raise DrakeUsError(f"A segment mask holds only {len(p)} valid depth pixels; no cloud.")

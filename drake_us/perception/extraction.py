@@ -29,8 +29,8 @@ Two modes:
 - ``paper``: ``I`` is the depth image in mm, exactly as published. It needs the camera looking
   straight down: a tilted table changes depth across the image, and a flank that meets the table
   without a depth jump is not found.
-- ``robust`` (default): a table plane ``n . p + d = 0`` is fitted to the depth cloud (Open3D
-  RANSAC ``segment_plane``) and ``I`` is the *plane-rectified depth* ``-n . p`` (mm): the depth a
+- ``robust`` (default): a table plane ``n . p + d = 0`` is fitted to the depth cloud (seeded RANSAC
+  with least-squares refits) and ``I`` is the *plane-rectified depth* ``-n . p`` (mm): the depth a
   virtual camera at the same place but looking along the table normal would measure, so the
   paper's feature and thresholds run unchanged on height above the table. Two extra stops make
   the walk hold in a cluttered room: the table itself (height below ``table_height_floor_m``,
@@ -144,24 +144,38 @@ def FitTablePlane(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
     """RANSAC plane of the table: (4,) ``[n, d]``, ``n . p_C + d = 0``, ``n`` towards the camera.
 
     Uses every ``plane_stride_px``-th pixel; the table is the dominant plane in a view of an arm
-    lying on it.
+    lying on it. Vectorised RANSAC with a seeded generator (Open3D's multithreaded
+    ``segment_plane`` returns slightly different planes run to run, which would make a replayed
+    frame give different clouds), then two least-squares refits on the inliers.
     """
-    import open3d as o3d
-
     config = config or ArmExtractionConfig()
     s = max(1, config.plane_stride_px)
     p = BackProject(depth_m[::s, ::s], _Strided(intrinsics, s)).reshape(-1, 3)
-    p = p[np.isfinite(p[:, 2])]
+    p = p[np.isfinite(p[:, 2])].astype(np.float64)
     if len(p) < 100:
         raise DrakeUsError("Too few valid depth pixels to find the table plane.")
-    o3d.utility.random.seed(config.plane_seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p.astype(np.float64)))
-    plane, inliers = cloud.segment_plane(config.plane_distance_m, 3, config.plane_iterations)
-    plane = np.asarray(plane, dtype=np.float64)
-    plane /= np.linalg.norm(plane[:3])
+    rng = np.random.default_rng(config.plane_seed)
+    tri = p[rng.integers(0, len(p), size=(config.plane_iterations, 3))]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    n = n[ok] / norm[ok, None]
+    d = -np.einsum("ij,ij->i", n, tri[ok, 0])
+    score_pts = p[rng.integers(0, len(p), size=min(len(p), 3000))]
+    scores = (np.abs(score_pts @ n.T + d) < config.plane_distance_m).sum(0)
+    best = int(np.argmax(scores))
+    plane = np.append(n[best], d[best])
+    for _ in range(2):
+        inl = p[np.abs(p @ plane[:3] + plane[3]) < config.plane_distance_m]
+        if len(inl) < 3:
+            break
+        c = inl.mean(0)
+        normal = np.linalg.svd(inl - c, full_matrices=False)[2][2]
+        plane = np.append(normal, -normal @ c)
+    inliers = np.abs(p @ plane[:3] + plane[3]) < config.plane_distance_m
     if plane[3] < 0:  # the camera (origin) must be on the +n side
         plane = -plane
-    if len(inliers) < 0.2 * len(p):
+    if inliers.sum() < 0.2 * len(p):
         raise DrakeUsError("No table plane found: fewer than 20% of the depth pixels lie on one "
                            "plane.")
     return plane

@@ -16,7 +16,7 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from drake_us.errors import DrakeUsError
-from drake_us.perception.camera import CameraIntrinsics, DepthNoiseModel, ReplaySource
+from drake_us.perception.camera import CameraIntrinsics, CleanDepth, DepthNoiseModel, ReplaySource
 from drake_us.perception.clouds import CloudConfig, MaskCloud, SegmentCloud
 from drake_us.perception.extraction import (
     JOINT_NAMES, ArmExtractionConfig, BackProject, ExtractArm)
@@ -169,7 +169,7 @@ def JointPositions(depth_m, intrinsics, joints_px, table_plane_C=None) -> dict:
     """3D joints in C from their pixels: the skin point under each pixel (median depth of a 7 x 7
     patch), moved halfway down to the table when the plane is known (an arm lying on a table has
     its joint centres about half its thickness below the top skin)."""
-    p = BackProject(depth_m, intrinsics)
+    p = BackProject(CleanDepth(depth_m), intrinsics)
     out = {}
     for name, uv in joints_px.items():
         u, v = int(round(uv[0])), int(round(uv[1]))
@@ -189,6 +189,7 @@ def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
                   extraction: ArmExtractionConfig | None = None,
                   cloud: CloudConfig | None = None) -> ArmTarget:
     """The whole stage on one frame: masks, clouds in C and B, joints in B."""
+    depth_m = CleanDepth(depth_m)
     result = ExtractArm(depth_m, intrinsics, joints_px, extraction)
     fore = MaskCloud(depth_m, intrinsics, result.forearm_mask, cloud, X_BC)
     upper = MaskCloud(depth_m, intrinsics, result.upperarm_mask, cloud, X_BC)
