@@ -1,0 +1,1 @@
+"""Control: the hybrid impedance/force controller and the safety supervisor (cores and systems)."""

@@ -1,0 +1,1 @@
+"""Motion planning: probe-pose paths, inverse kinematics, timing (toppra), the trajectory source."""

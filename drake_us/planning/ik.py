@@ -1,0 +1,164 @@
+"""Probe-pose path -> continuous joint path with Drake's InverseKinematics.
+
+Every pose is solved with the previous solution as the initial guess and as the centre of a
+quadratic cost, so consecutive solutions stay on one branch (no elbow or wrist flips); the first
+pose is seeded from the home posture. Redundancy (the iiwa's 7th DoF, the elbow's swivel) is
+resolved by that cost: the arm keeps the elbow where the home posture and the previous sample put
+it. Joint limits are tightened by a margin, and the arm's links (not the probe, which must touch)
+are kept a minimum distance from the table and the patient.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.math import RigidTransform
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.solvers import Solve
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_us.calibration import LoadCalibration
+from drake_us.control.robot_model import IIWA_JOINT_NAMES
+from drake_us.errors import DrakeUsError
+from drake_us.paths import AddDrakeUsPackage
+from drake_us.planning.path import ValidatePath
+
+
+@dataclasses.dataclass
+class IkConfig:
+    """Tolerances and margins of the path IK."""
+
+    # Probe-tip position tolerance, m.
+    position_tolerance_m: float = 2e-4
+    # Probe orientation tolerance, rad.
+    orientation_tolerance_rad: float = 2e-3
+    # Distance kept from every joint limit, rad.
+    joint_margin_rad: float = 0.087
+    # Minimum distance of the arm's links from the table and the patient, m.
+    min_clearance_m: float = 0.01
+    # Largest joint change between consecutive path samples, rad; more means a branch flip.
+    max_joint_step_rad: float = 0.25
+    # Weight of the pull toward the home posture relative to the pull toward the previous sample.
+    home_weight: float = 0.05
+
+
+class PathIk:
+    """An IK problem factory over an arm + probe + table + patient plant with collision geometry."""
+
+    def __init__(self, scenario, config: IkConfig | None = None):
+        self.config = config or IkConfig()
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        parser = Parser(plant)
+        AddDrakeUsPackage(parser.package_map())
+
+        def _Add(url, name):
+            url = scenario.ResolvePath(url)
+            try:
+                (inst,) = (parser.AddModels(url=url) if "://" in url
+                           else parser.AddModels(file_name=url))
+            except RuntimeError as e:
+                raise DrakeUsError(f"cannot load model {url}: {str(e).splitlines()[0]}") from None
+            plant.RenameModelInstance(inst, name)
+            return inst
+
+        iiwa = _Add(scenario.iiwa_model, "iiwa")
+        probe = _Add(scenario.probe.model, "probe")
+        table = _Add(scenario.table_model, "table")
+        patient = _Add(scenario.patient.model, "patient")
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
+        tip = plant.GetFrameByName(scenario.probe.tip_frame, probe)
+        X_FP = LoadCalibration(scenario.ResolvePath(scenario.probe.mount_calibration)).X
+        plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa), tip.body().body_frame(),
+                         X_FP @ tip.GetFixedPoseInBodyFrame().inverse())
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("__model__", table),
+                         scenario.X_WT.GetDeterministicValue())
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("__model__", patient),
+                         scenario.patient.X_WA.GetDeterministicValue())
+        plant.Finalize()
+
+        def _Geoms(*instances):
+            bodies = [plant.get_body(b) for i in instances for b in plant.GetBodyIndices(i)]
+            return plant.CollectRegisteredGeometries(bodies)
+
+        base = plant.CollectRegisteredGeometries(
+            [plant.GetBodyByName("iiwa_link_0", iiwa), plant.GetBodyByName("iiwa_link_1", iiwa)])
+        manager = scene_graph.collision_filter_manager()
+        # The probe touches the patient by design and is bolted to the wrist; the base stands on
+        # the table; the patient lies on it. Only arm-vs-scene distances are constrained.
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(_Geoms(probe, patient, table)))
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(_Geoms(probe), _Geoms(iiwa)))
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(base, _Geoms(table)))
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(_Geoms(iiwa)))
+        self._diagram = builder.Build()
+        self._plant = plant
+        self._tip = tip
+        self._iiwa = iiwa
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant_context = plant.GetMyMutableContextFromRoot(self._context)
+        joints = [plant.GetJointByName(n, iiwa) for n in IIWA_JOINT_NAMES]
+        m = self.config.joint_margin_rad
+        self.lower = np.array([j.position_lower_limits()[0] for j in joints]) + m
+        self.upper = np.array([j.position_upper_limits()[0] for j in joints]) - m
+        self.home = np.asarray(scenario.home_position_rad, dtype=float)
+
+    def Solve(self, X_WP: RigidTransform, q_seed: np.ndarray, *, with_collision: bool = True
+              ) -> np.ndarray | None:
+        """One pose; returns (7,) joint angles or None if no solution was found."""
+        c = self.config
+        ik = InverseKinematics(self._plant, self._plant_context, with_joint_limits=False)
+        q = ik.q()
+        prog = ik.get_mutable_prog()
+        tol = c.position_tolerance_m
+        ik.AddPositionConstraint(self._tip, np.zeros(3), self._plant.world_frame(),
+                                 X_WP.translation() - tol, X_WP.translation() + tol)
+        ik.AddOrientationConstraint(self._plant.world_frame(), X_WP.rotation(), self._tip,
+                                    RigidTransform().rotation(), c.orientation_tolerance_rad)
+        prog.AddBoundingBoxConstraint(self.lower, self.upper, q)
+        if with_collision and c.min_clearance_m > 0:
+            ik.AddMinimumDistanceLowerBoundConstraint(c.min_clearance_m)
+        prog.AddQuadraticErrorCost(np.eye(7), q_seed, q)
+        prog.AddQuadraticErrorCost(c.home_weight * np.eye(7), self.home, q)
+        prog.SetInitialGuess(q, np.clip(q_seed, self.lower, self.upper))
+        result = Solve(prog)
+        if not result.is_success():
+            return None
+        return result.GetSolution(q)
+
+    def SolvePath(self, poses: list[RigidTransform], q_start: np.ndarray | None = None
+                  ) -> np.ndarray:
+        """(N,) poses -> (N, 7) continuous joint path; DrakeUsError if any pose is unreachable."""
+        ValidatePath(poses)
+        q_prev = self.home if q_start is None else np.asarray(q_start, dtype=float)
+        out = []
+        for i, X in enumerate(poses):
+            q = self.Solve(X, q_prev)
+            if q is None:
+                p = X.translation()
+                raise DrakeUsError(
+                    f"probe pose {i} of the path (at {p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f} m) is "
+                    "unreachable within the joint margins without touching the table or patient")
+            if out and np.max(np.abs(q - out[-1])) > self.config.max_joint_step_rad:
+                raise DrakeUsError(
+                    f"the joint path would jump (elbow/wrist flip) between poses {i - 1} and {i};"
+                    " densify the path or move it into the workspace")
+            out.append(q)
+            q_prev = q
+        return np.array(out)
+
+    def TipPoses(self, q_path: np.ndarray) -> list[RigidTransform]:
+        """(N, 7) -> N probe-tip poses X_WP."""
+        out = []
+        for q in q_path:
+            self._plant.SetPositions(self._plant_context, self._iiwa, q)
+            out.append(self._plant.CalcRelativeTransform(
+                self._plant_context, self._plant.world_frame(), self._tip))
+        return out
+
+    def TipPositions(self, q_path: np.ndarray) -> np.ndarray:
+        """(N, 7) -> (N, 3) probe-tip positions in W."""
+        return np.array([X.translation() for X in self.TipPoses(q_path)])

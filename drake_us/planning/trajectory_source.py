@@ -1,0 +1,183 @@
+"""Plays a ScanPlan back as the controller's command, phase by phase, with online corrections."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from drake_us.control.hybrid_impedance import ContactForceFromWrench
+from drake_us.planning import command as cmd
+from drake_us.planning.blending import CorrectionBlender
+from drake_us.planning.command import Phase
+from drake_us.planning.scan_plan import ScanPlan, Segment
+
+_log = logging.getLogger(__name__)
+
+# Discrete state layout.
+_PHASE = 0
+_T0 = 1            # start time of the current phase, s
+_DEPTH = 2         # descend travel reached when the descend phase ended, m
+_OFF_P = slice(3, 5)
+_OFF_V = slice(5, 7)
+_OFF_A = slice(7, 9)
+_ABORTED = 9       # 1 if the descend found no contact (lift off and go home without scanning)
+_SIZE = 10
+
+
+def _MinJerk(s: float) -> tuple[float, float]:
+    """Minimum-jerk blend 0 -> 1 over s in [0, 1]: value and derivative w.r.t. s."""
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
+
+
+class ScanTrajectorySource(LeafSystem):
+    """Desired probe pose, twist, joint reference and force target over the phases of a scan.
+
+    .. pydrake_system::
+
+        name: ScanTrajectorySource
+        input_ports:
+        - probe_wrench
+        - lateral_correction (optional)
+        output_ports:
+        - command
+        - phase
+
+    ``probe_wrench``: (6,) contact wrench on the probe in W (contact detection ends the descend).
+    ``lateral_correction``: (2,) requested offset of the probe along its x and y axes during the
+    scan, m (the centering system); blended in with ruckig so the command never jumps.
+    ``command``: see drake_us.planning.command. ``phase``: (1,) the Phase value.
+    Phases: approach (home -> above the first pose), descend (along the beam until the force
+    reaches ``contact_force_N``), scan, liftoff, home, done.
+    """
+
+    def __init__(self, plan: ScanPlan, *, period_s: float = 0.001):
+        super().__init__()
+        self._plan = plan
+        self._config = plan.config
+        self._blender = CorrectionBlender(plan.config.blending, period_s)
+        self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
+        self._correction_port = self.DeclareVectorInputPort("lateral_correction", 2)
+        self._state_index = self.DeclareDiscreteState(_SIZE)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
+        self._command_port = self.DeclareVectorOutputPort("command", cmd.SIZE, self._CalcCommand)
+        self.DeclareVectorOutputPort("phase", 1, self._CalcPhase,
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self._R_hover = plan.X_WP_hover.rotation().matrix()
+        self._p_hover = plan.X_WP_hover.translation()
+        self._R_lift = plan.X_WP_lift.rotation().matrix()
+        self._p_lift = plan.X_WP_lift.translation()
+        X_end = plan.scan.poses.GetPose(plan.scan.duration)
+        self._p_scan_end = X_end.translation()
+        self._buffer = np.zeros(cmd.SIZE)
+
+    def get_command_output_port(self):
+        return self._command_port
+
+    # --- the command at time t in the given state --------------------------------------
+    def _Segment(self, out, segment: Segment, tau: float, phase: int, force: float, offset=None):
+        tau = min(max(tau, 0.0), segment.duration)
+        X = segment.poses.GetPose(tau)
+        V = segment.poses.GetVelocity(tau) if 0.0 < tau < segment.duration else np.zeros(6)
+        R = X.rotation().matrix()
+        p = X.translation()
+        if offset is not None:
+            p = p + R[:, :2] @ offset[0]
+            V = V.copy()
+            V[3:] += R[:, :2] @ offset[1]
+        cmd.PackCommand(out, p, R, V, segment.joints.q(tau), force, phase)
+
+    def _Line(self, out, R, p0, direction_W, distance, velocity, q_ref, phase, offset=None):
+        p = p0 + distance * direction_W
+        V = np.zeros(6)
+        V[3:] = velocity * direction_W
+        if offset is not None:
+            p = p + R[:, :2] @ offset[0]
+            V[3:] += R[:, :2] @ offset[1]
+        cmd.PackCommand(out, p, R, V, q_ref, 0.0, phase)
+
+    def _Command(self, t: float, x: np.ndarray, out: np.ndarray) -> None:
+        plan, c = self._plan, self._config
+        phase = int(x[_PHASE])
+        tau = t - x[_T0]
+        offset = (x[_OFF_P], x[_OFF_V])
+        if phase == Phase.APPROACH:
+            self._Segment(out, plan.approach, tau, phase, 0.0)
+        elif phase == Phase.DESCEND:
+            d = min(c.descend_speed_m_s * tau, c.max_descend_m)
+            v = c.descend_speed_m_s if d < c.max_descend_m else 0.0
+            self._Line(out, self._R_hover, self._p_hover, self._R_hover[:, 2], d, v,
+                       plan.q_hover, phase)
+        elif phase == Phase.SCAN:
+            self._Segment(out, plan.scan, tau, phase, c.target_force_N, offset)
+        elif phase == Phase.LIFTOFF:
+            s, ds = _MinJerk(tau / c.liftoff_duration_s)
+            if x[_ABORTED] > 0.5:
+                R, p0, dist = self._R_hover, self._p_hover, x[_DEPTH]
+                d, v = dist * (1.0 - s), -dist * ds / c.liftoff_duration_s
+                self._Line(out, R, p0, R[:, 2], d, v, plan.q_hover, phase)
+            else:
+                R = self._R_lift
+                dist = c.liftoff_distance_m
+                self._Line(out, R, self._p_scan_end, -R[:, 2], dist * s,
+                           dist * ds / c.liftoff_duration_s, plan.q_scan[-1], phase, offset)
+        elif phase == Phase.HOME:
+            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
+            self._Segment(out, segment, tau, phase, 0.0)
+        else:
+            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
+            self._Segment(out, segment, segment.duration, Phase.DONE, 0.0)
+
+    def _CalcCommand(self, context, output):
+        x = context.get_discrete_state(self._state_index).get_value()
+        self._Command(context.get_time(), x, self._buffer)
+        output.SetFromVector(self._buffer)
+
+    def _CalcPhase(self, context, output):
+        output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_PHASE])
+
+    # --- phase transitions and the correction blend ------------------------------------
+    def _Update(self, context, discrete_state):
+        plan, c = self._plan, self._config
+        t = context.get_time()
+        x = context.get_discrete_state(self._state_index).get_value().copy()
+        phase = int(x[_PHASE])
+        tau = t - x[_T0]
+        new_phase = phase
+        if phase == Phase.APPROACH and tau >= plan.approach.duration:
+            new_phase = Phase.DESCEND
+        elif phase == Phase.DESCEND:
+            force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
+            depth = min(c.descend_speed_m_s * tau, c.max_descend_m)
+            if force >= c.contact_force_N:
+                new_phase = Phase.SCAN
+                _log.info("t=%.3f s: contact at %.1f N after %.1f mm of descend", t, force,
+                          depth * 1e3)
+            elif depth >= c.max_descend_m:
+                new_phase = Phase.LIFTOFF
+                x[_ABORTED] = 1.0
+                _log.warning("t=%.3f s: no contact after %.0f mm of descend; lifting off", t,
+                             depth * 1e3)
+            x[_DEPTH] = depth
+        elif phase == Phase.SCAN and tau >= plan.scan.duration:
+            new_phase = Phase.LIFTOFF
+        elif phase == Phase.LIFTOFF and tau >= c.liftoff_duration_s and (
+                np.max(np.abs(x[_OFF_P])) < 1e-5 and np.max(np.abs(x[_OFF_V])) < 1e-6):
+            new_phase = Phase.HOME
+        elif phase == Phase.HOME:
+            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
+            if tau >= segment.duration:
+                new_phase = Phase.DONE
+        if new_phase != phase:
+            x[_PHASE] = new_phase
+            x[_T0] = t
+        # Lateral corrections act during the scan; otherwise they blend back to zero.
+        target = np.zeros(2)
+        if new_phase == Phase.SCAN and self._correction_port.HasValue(context):
+            target = self._correction_port.Eval(context)
+        if new_phase in (Phase.SCAN, Phase.LIFTOFF) or np.any(x[_OFF_P] != 0.0):
+            p, v, a = self._blender.Step(x[_OFF_P], x[_OFF_V], x[_OFF_A], target)
+            x[_OFF_P], x[_OFF_V], x[_OFF_A] = p, v, a
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)

@@ -1,0 +1,99 @@
+"""The one place that wires the stages: station + trajectory source + controller + supervisor.
+
+Later stages (perception, registration, centering) plug in here. The diagram exports inputs
+``estop`` (1,), ``lateral_correction`` (2,), ``state_timestamp`` / ``image_timestamp`` (1,) for
+the supervisor's watchdogs, and logs (every control tick) the command, the measured state, the
+supervisor's status, the phase and the beam-axis contact force.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from drake_us.control.controller_system import HybridImpedanceController
+from drake_us.control.hybrid_impedance import ImpedanceConfig, ValidateImpedanceConfig
+from drake_us.control.robot_model import MakeRobotModel
+from drake_us.control.safety import SafetyConfig
+from drake_us.control.supervisor_system import SafetySupervisor
+from drake_us.errors import DrakeUsError
+from drake_us.planning.scan_plan import ScanPlan
+from drake_us.planning.trajectory_source import ScanTrajectorySource
+from drake_us.station import DriverCompensatesGravity, MakeScanStation
+
+
+@dataclasses.dataclass
+class ScanDiagram:
+    """The built diagram and handles to its parts (for simulation, tests and logs)."""
+
+    diagram: Diagram
+    station: Diagram
+    source: ScanTrajectorySource
+    controller: HybridImpedanceController
+    supervisor: SafetySupervisor
+    command_log: VectorLogSink      # (27,) trajectory-source command
+    state_log: VectorLogSink        # (14,) iiwa.state_estimated
+    force_log: VectorLogSink        # (1,) beam-axis contact force from probe.wrench, N
+    status_log: VectorLogSink       # (4,) supervisor status
+    torque_log: VectorLogSink       # (7,) torque sent to the robot
+
+
+def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
+                    safety: SafetyConfig | None = None, meshcat=None, lcm=None,
+                    station: Diagram | None = None) -> ScanDiagram:
+    """Builds the closed loop for ``plan`` on the station of ``scenario`` (sim or hardware).
+
+    The scenario must drive the iiwa in torque mode (``SimScan`` / ``HardwareScan``). ``station``
+    may be given to use a station built elsewhere with the same exported ports (tests).
+    """
+    impedance = impedance or ImpedanceConfig(target_force_N=plan.config.target_force_N)
+    safety = safety or SafetyConfig()
+    ValidateImpedanceConfig(impedance, force_limit_N=safety.force_limit_N)
+    if impedance.target_force_N != plan.config.target_force_N:
+        raise DrakeUsError("the controller's and the plan's target forces differ")
+    builder = DiagramBuilder()
+    if station is None:
+        station = MakeScanStation(scenario, meshcat, lcm=lcm)
+    builder.AddSystem(station)
+    if not station.HasInputPort("iiwa.torque"):
+        raise DrakeUsError(
+            f"scenario drives the iiwa in '{scenario.iiwa_driver.control_mode}' mode; the scan "
+            "controller needs torque_only (use SimScan or HardwareScan)")
+    add_gravity = not DriverCompensatesGravity(scenario)
+    robot = MakeRobotModel(scenario)
+    source = builder.AddSystem(ScanTrajectorySource(plan, period_s=impedance.period_s))
+    controller = builder.AddSystem(HybridImpedanceController(robot, impedance, add_gravity=add_gravity))
+    supervisor = builder.AddSystem(SafetySupervisor(robot, safety, add_gravity=add_gravity))
+    # Keep the plant alive as long as the systems that reference it.
+    controller._drake_us_robot = robot
+    supervisor._drake_us_robot = robot
+    wrench = station.GetOutputPort("probe.wrench")
+    state = station.GetOutputPort("iiwa.state_estimated")
+    builder.Connect(wrench, source.GetInputPort("probe_wrench"))
+    builder.Connect(source.GetOutputPort("command"), controller.GetInputPort("command"))
+    builder.Connect(state, controller.GetInputPort("iiwa_state"))
+    builder.Connect(wrench, controller.GetInputPort("probe_wrench"))
+    builder.Connect(controller.GetOutputPort("iiwa_torque"), supervisor.GetInputPort("torque_command"))
+    builder.Connect(controller.GetOutputPort("command_timestamp"),
+                    supervisor.GetInputPort("command_timestamp"))
+    builder.Connect(state, supervisor.GetInputPort("iiwa_state"))
+    builder.Connect(wrench, supervisor.GetInputPort("probe_wrench"))
+    builder.Connect(supervisor.GetOutputPort("iiwa_torque"), station.GetInputPort("iiwa.torque"))
+    builder.ExportInput(supervisor.GetInputPort("estop"), "estop")
+    builder.ExportInput(supervisor.GetInputPort("state_timestamp"), "state_timestamp")
+    builder.ExportInput(supervisor.GetInputPort("image_timestamp"), "image_timestamp")
+    builder.ExportInput(source.GetInputPort("lateral_correction"), "lateral_correction")
+    period = impedance.period_s
+    logs = dict(
+        command_log=LogVectorOutput(source.GetOutputPort("command"), builder, period),
+        state_log=LogVectorOutput(state, builder, period),
+        force_log=LogVectorOutput(controller.GetOutputPort("measured_force"), builder, period),
+        status_log=LogVectorOutput(supervisor.GetOutputPort("status"), builder, period),
+        torque_log=LogVectorOutput(supervisor.GetOutputPort("iiwa_torque"), builder, period),
+    )
+    diagram = builder.Build()
+    diagram.set_name("ScanDiagram")
+    return ScanDiagram(diagram=diagram, station=station, source=source, controller=controller,
+                       supervisor=supervisor, **logs)
