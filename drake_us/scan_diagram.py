@@ -42,11 +42,14 @@ class ScanDiagram:
 
 def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
                     safety: SafetyConfig | None = None, meshcat=None, lcm=None,
-                    station: Diagram | None = None) -> ScanDiagram:
+                    station: Diagram | None = None, add_gravity: bool | None = None
+                    ) -> ScanDiagram:
     """Builds the closed loop for ``plan`` on the station of ``scenario`` (sim or hardware).
 
     The scenario must drive the iiwa in torque mode (``SimScan`` / ``HardwareScan``). ``station``
-    may be given to use a station built elsewhere with the same exported ports (tests).
+    may be given to use a station built elsewhere with the same exported ports (tests), with
+    ``add_gravity`` saying whether its torque input needs gravity compensation (default: the
+    station's driver decides, see ``DriverCompensatesGravity``).
     """
     impedance = impedance or ImpedanceConfig(target_force_N=plan.config.target_force_N)
     safety = safety or SafetyConfig()
@@ -61,7 +64,8 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
         raise DrakeUsError(
             f"scenario drives the iiwa in '{scenario.iiwa_driver.control_mode}' mode; the scan "
             "controller needs torque_only (use SimScan or HardwareScan)")
-    add_gravity = not DriverCompensatesGravity(scenario)
+    if add_gravity is None:
+        add_gravity = not DriverCompensatesGravity(scenario)
     robot = MakeRobotModel(scenario)
     source = builder.AddSystem(ScanTrajectorySource(plan, period_s=impedance.period_s))
     controller = builder.AddSystem(HybridImpedanceController(robot, impedance, add_gravity=add_gravity))

@@ -15,6 +15,7 @@ Wrenches and twists in P are ordered ``[rx, ry, rz, x, y, z]``.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -72,17 +73,18 @@ def ValidateImpedanceConfig(config: ImpedanceConfig, *, force_limit_N: float) ->
 def RotationError(R_WP: np.ndarray, R_WPd: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of R_PPd = R_WP^T R_WPd, expressed in P, rad."""
     R = R_WP.T @ R_WPd
-    cos = np.clip((R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5, -1.0, 1.0)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    angle = np.arccos(cos)
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos = min(max((r00 + r11 + r22 - 1.0) * 0.5, -1.0), 1.0)
+    w = np.array([r21 - r12, r02 - r20, r10 - r01])
+    angle = math.acos(cos)
     if angle < 1e-9:
         return 0.5 * w
-    if np.pi - angle < 1e-6:
+    if math.pi - angle < 1e-6:
         # Near pi the antisymmetric part vanishes; take the axis from the symmetric part.
         axis = np.sqrt(np.maximum((np.diag(R) + 1.0) * 0.5, 0.0))
         axis = axis * np.where(w >= 0, 1.0, -1.0)
         return angle * axis / max(np.linalg.norm(axis), 1e-12)
-    return angle / (2.0 * np.sin(angle)) * w
+    return (angle / (2.0 * math.sin(angle))) * w
 
 
 def ContactForceFromWrench(F_W: np.ndarray, R_WP: np.ndarray) -> float:
@@ -120,6 +122,8 @@ class HybridImpedanceLaw:
         self._v_max = np.asarray(velocity_limit, float)
         self._RR = np.zeros((6, 6))
         self._n = len(self._tau_max)
+        self._reg6 = 1e-9 * np.eye(6)
+        self._two_zeta = 2.0 * c.damping_ratio
         self._eye_n = np.eye(self._n)
 
     def Update(self, *, q: np.ndarray, v: np.ndarray, R_WP: np.ndarray, p_WP: np.ndarray,
@@ -158,18 +162,17 @@ class HybridImpedanceLaw:
         K = self._K if compliant_beam else self._K_stiff
         sqrtK = self._sqrtK if compliant_beam else self._sqrtK_stiff
         Minv = np.linalg.inv(M)
-        Lambda_inv = J @ Minv @ J.T
-        Lambda = np.linalg.inv(Lambda_inv + 1e-9 * _EYE6)
-        D = 2.0 * c.damping_ratio * sqrtK * np.sqrt(np.maximum(np.diag(Lambda), 0.0))
+        MinvJt = Minv @ J.T
+        Lambda = np.linalg.inv(J @ MinvJt + self._reg6)
+        D = self._two_zeta * sqrtK * np.sqrt(np.abs(Lambda.diagonal()))
         F = K * e + D * (Vd - V)
         offset = force_offset_m
         if force_mode and not was_force_mode:
             offset = -e[5] + (measured_force_N - target_force_N) / K[5]
         if force_mode:
             force_error = target_force_N - measured_force_N
-            offset = float(np.clip(
-                offset + c.period_s * c.force_integral_gain_1_s * force_error / self._K[5],
-                -c.max_force_offset_m, c.max_force_offset_m))
+            offset += c.period_s * c.force_integral_gain_1_s * force_error / K[5]
+            offset = min(max(offset, -c.max_force_offset_m), c.max_force_offset_m)
             # Feed-forward of the target plus the compliant spring about the shifted rest point;
             # the beam axis has no velocity reference (the surface moves it).
             F[5] = target_force_N + K[5] * (e[5] + offset) - D[5] * V[5]
@@ -179,7 +182,7 @@ class HybridImpedanceLaw:
             F[5] += K[5] * offset
         tau_task = J.T @ F
         # Dynamically consistent null-space projection of the posture impedance.
-        Jbar_T = Lambda @ J @ Minv            # (6, 7) = Jbar^T
+        Jbar_T = Lambda @ MinvJt.T            # (6, 7) = Jbar^T
         tau_0 = c.posture_stiffness_Nm_rad * (q_posture - q) - c.posture_damping_Nms_rad * v
         tau = tau_task + tau_0 - J.T @ (Jbar_T @ tau_0)
         if gravity_torque is not None:
@@ -194,7 +197,7 @@ class HybridImpedanceLaw:
         # the remaining torque.
         tau_acc = tau if gravity_torque is None else tau - gravity_torque
         v_next = v + h * (Minv @ tau_acc)
-        if np.all(np.abs(tau) <= self._tau_max) and np.all(np.abs(v_next) <= self._v_max):
+        if (np.abs(tau) <= self._tau_max).all() and (np.abs(v_next) <= self._v_max).all():
             return tau, False
         import qpsolvers
 
@@ -206,7 +209,8 @@ class HybridImpedanceLaw:
         b0 = v - A @ g
         hvec = np.concatenate([self._v_max - b0, self._v_max + b0])
         sol = qpsolvers.solve_qp(self._eye_n, -tau, G, hvec, lb=-self._tau_max, ub=self._tau_max,
-                                 solver="osqp", eps_abs=1e-7, eps_rel=1e-7, polish=True)
+                                 solver="osqp", eps_abs=1e-7, eps_rel=1e-7, polishing=True,
+                                 raise_error=False)
         if sol is None:
             # Infeasible (already over speed): brake as hard as the torque limits allow.
             sol = np.clip(g - np.sign(v) * self._tau_max, -self._tau_max, self._tau_max)
