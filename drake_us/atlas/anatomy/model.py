@@ -135,7 +135,10 @@ class ArmModel:
                               (l_u + l_f, s.fat_wrist)])
         self._radius_bone_r = _Profile([(l_u, s.radius_bone_radius_elbow), (l_u + l_f, s.radius_bone_radius_wrist)])
         self._ulna_r = _Profile([(l_u, s.ulna_radius_elbow), (l_u + l_f, s.ulna_radius_wrist)])
-        if max(half_widths[1:4]) >= 0.95 * ELBOW_BEND_RADIUS_M:
+        # Tube coordinates stay unique on the inner side of the bend only where the limb's
+        # half-width is below the bend radius; the bend never reaches further than R (90 deg).
+        near_elbow = np.linspace(l_u - ELBOW_BEND_RADIUS_M, l_u + ELBOW_BEND_RADIUS_M, 61)
+        if float(np.max(self._a(near_elbow))) >= 0.95 * ELBOW_BEND_RADIUS_M:
             raise DrakeUsError("The limb is too wide near the elbow for the elbow bend radius of the model.")
 
     def _BuildPose(self) -> None:
@@ -473,6 +476,25 @@ class ArmModel:
         from drake_us.atlas.anatomy.rasterize import RasterizeArm
 
         return RasterizeArm(self, voxel_size_m)
+
+    def _VesselTrees(self, step_m: float = 0.1e-3) -> dict:
+        # Cached: label queries come in many small batches (one ultrasound frame each).
+        cache = self.__dict__.setdefault("_vessel_tree_cache", {})
+        if step_m not in cache:
+            from drake_us.atlas.anatomy.rasterize import VesselTrees
+
+            cache[step_m] = VesselTrees(self, step_m)
+        return cache[step_m]
+
+    def LabelsAt(self, p_A) -> np.ndarray:
+        """Tissue labels (N,) uint8 (values of LABELS) at points p_A (N, 3) in A, metres.
+
+        Exactly the rule Rasterize applies to voxel centres, without building a volume (e.g. for
+        sampling an ultrasound image plane).
+        """
+        from drake_us.atlas.anatomy.rasterize import LabelPoints
+
+        return LabelPoints(self, p_A, self._VesselTrees())
 
     def WriteDrakeModel(self, out_dir) -> Path:
         """Writes ``patient.sdf`` and its meshes into ``out_dir``; returns the SDF path."""

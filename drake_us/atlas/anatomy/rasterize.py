@@ -51,10 +51,7 @@ def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
     s = model.subject
     ts = s.skin_thickness
 
-    vessel_trees = {}
-    for name in _VESSEL_PAINT_ORDER:
-        p, r = model._VesselSamples(name, step_m=min(0.1e-3, 0.25 * vs))
-        vessel_trees[name] = (cKDTree(p), float(r[0]), model._vessels[name])
+    vessel_trees = model._VesselTrees(min(0.1e-3, 0.25 * vs))
 
     rows_per_slab = max(1, _SLAB_COLUMNS // shape[1])
     K = shape[2]
@@ -126,3 +123,56 @@ def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
     affine_mm[:3, :3] *= vs * 1e3
     affine_mm[:3, 3] = lo * vs * 1e3
     return labels, affine_mm
+
+
+def VesselTrees(model, step_m: float = 0.1e-3) -> dict:
+    """name -> (KD-tree of centreline samples, lumen radius m, vessel), in paint order."""
+    trees = {}
+    for name in _VESSEL_PAINT_ORDER:
+        p, r = model._VesselSamples(name, step_m=step_m)
+        trees[name] = (cKDTree(p), float(r[0]), model._vessels[name])
+    return trees
+
+
+def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
+    """Labels (N,) uint8 of points p_A (N, 3) in A, metres, by the same rules as RasterizeArm."""
+    p_A = np.asarray(p_A, dtype=float)
+    if p_A.ndim != 2 or p_A.shape[1] != 3:
+        raise DrakeUsError(f"Label queries need points of shape (N, 3), got {p_A.shape}.")
+    if not np.all(np.isfinite(p_A)):
+        raise DrakeUsError("Label queries need finite points (got NaN or infinity).")
+    out = np.zeros(len(p_A), dtype=np.uint8)
+    sigma, u = model.TubeFromXY(p_A[:, 0], p_A[:, 1])
+    a, b = model.CrossSection(sigma)
+    inside = (sigma >= model.sigma_min) & (sigma <= model.sigma_max) & (np.abs(u) < a)
+    idx = np.flatnonzero(inside)
+    if idx.size == 0:
+        return out
+    sg, uu, a, b = sigma[idx], u[idx], a[idx], b[idx]
+    w = p_A[idx, 2] - b
+    sub = np.zeros(idx.size, dtype=np.uint8)
+    ts = model.subject.skin_thickness
+    fat = model._fat(sg)
+    zero = np.zeros(idx.size)
+
+    def Paint(value, ea, eb, cu, cw, valid):
+        m = valid & (np.abs(uu - cu) < ea)
+        half = eb * np.sqrt(np.clip(1.0 - ((uu - cu) / ea) ** 2, 0.0, None))
+        m &= np.abs(w - cw) <= half
+        sub[m] = value
+
+    every = np.ones(idx.size, dtype=bool)
+    Paint(LABELS["skin"], a, b, zero, zero, every)
+    Paint(LABELS["fat"], a - ts, b - ts, zero, zero, every)
+    Paint(LABELS["muscle"], a - ts - fat, b - ts - fat, zero, zero, every)
+    for name, (r, cu, cw, valid) in model._Bones(sg, a, b).items():
+        Paint(LABELS[name], r, r, cu, cw, valid)
+    for name, (tree, radius, vessel) in trees.items():
+        near = (sg >= vessel.sigma_lo - 2 * radius) & (sg <= vessel.sigma_hi + 2 * radius)
+        if not np.any(near):
+            continue
+        j = np.flatnonzero(near)
+        dist, _ = tree.query(p_A[idx[j]], distance_upper_bound=radius + 1e-6)
+        sub[j[dist < radius]] = LABELS[name]
+    out[idx] = sub
+    return out

@@ -182,7 +182,7 @@ def RandomSubject(seed: int) -> SubjectParams:
         _V1, f"R{int(seed)}", U(0.88, 1.14), U(0.86, 1.15),
         fat_upperarm=U(3.0e-3, 9.0e-3), fat_forearm=U(2.5e-3, 6.0e-3), fat_wrist=U(0.9e-3, 1.6e-3),
         aspect_upperarm=U(0.82, 0.92), aspect_forearm=U(0.72, 0.84), aspect_wrist=U(0.60, 0.72),
-        radial_radius=float(np.clip(rng.normal(1.18e-3, 0.2e-3 / 2), 0.90e-3, 1.50e-3)),
+        radial_radius=float(np.clip(rng.normal(1.18e-3, 0.2e-3), 0.85e-3, 1.55e-3)),  # Beniwal 2014
         ulnar_radius=U(1.10e-3, 1.45e-3), brachial_radius=U(1.75e-3, 2.3e-3),
         bifurcation_below_elbow=U(0.022, 0.040),
         brachial_angle_mid=U(58.0, 72.0), brachial_depth_mid=U(0.011, 0.016),

@@ -58,8 +58,12 @@ def test_lumen_radius_matches_analytic(posed, vessel):
     assert np.mean(np.abs(measured - centreline[:, 3])) < 0.08e-3
 
 
-def test_tissues_layered_and_continuous(posed):
-    model, labels, affine_mm = posed
+@pytest.mark.parametrize("sid,elbow_deg", [("V1", 180.0), ("V5", 120.0)])
+def test_tissues_layered_and_continuous(sid, elbow_deg):
+    # 1 mm voxels keep this quick; the 1.5 mm skin still separates inner tissue from air along
+    # every axis, and the thinnest lumen (radius ~1 mm) stays one connected tube.
+    model = ArmModel(sid, elbow_deg)
+    labels, affine_mm = model.Rasterize(1.0e-3)
     tissue = labels > 0
     _, n = ndimage.label(tissue)
     assert n == 1
@@ -69,7 +73,7 @@ def test_tissues_layered_and_continuous(posed):
     # (The flat cut faces at the shoulder and past the wrist are open by design.)
     inner = tissue & (labels != LABELS["skin"])
     exposed = np.argwhere(ndimage.binary_dilation(~tissue) & inner)
-    xyz_m = (exposed * 0.5 + affine_mm[:3, 3]) * 1e-3
+    xyz_m = (exposed * 1.0 + affine_mm[:3, 3]) * 1e-3
     sigma, _ = model.TubeFromXY(xyz_m[:, 0], xyz_m[:, 1])
     assert len(exposed) > 0
     assert np.all((sigma < model.sigma_min + 1e-3) | (sigma > model.sigma_max - 1e-3))
@@ -96,3 +100,21 @@ def test_bad_voxel_size_is_refused():
         ArmModel("V1", 150.0).Rasterize(0.0)
     with pytest.raises(DrakeUsError):
         ArmModel("V1", 150.0).Rasterize(float("nan"))
+
+
+def test_point_labels_agree_with_volume(posed):
+    model, labels, affine_mm = posed
+    rng = np.random.default_rng(5)
+    # Random voxels, half of them near the radial artery where the rule matters most.
+    ijk = rng.integers(0, labels.shape, size=(20_000, 3))
+    cl = model.VesselCenterline("radial", spacing_m=1e-3)
+    near = cl[rng.integers(0, len(cl), 20_000), :3] + rng.normal(0.0, 1.5e-3, (20_000, 3))
+    ijk_near = np.rint((near * 1e3 - affine_mm[:3, 3]) / 0.5).astype(int)
+    ijk = np.concatenate([ijk, np.clip(ijk_near, 0, np.array(labels.shape) - 1)])
+    p_A = (ijk * 0.5 + affine_mm[:3, 3]) * 1e-3
+    got = model.LabelsAt(p_A)
+    want = labels[tuple(ijk.T)]
+    assert np.count_nonzero(want == LABELS["radial_artery"]) > 1000
+    assert np.mean(got == want) > 0.999
+    with pytest.raises(DrakeUsError):
+        model.LabelsAt(np.full((3, 3), np.nan))

@@ -45,12 +45,14 @@ def _Measured(model):
 def test_random_subject_reproducible_and_varied():
     assert RandomSubject(3) == RandomSubject(3)
     assert RandomSubject(3) != RandomSubject(4)
-    radii = [RandomSubject(seed).radial_radius for seed in range(40)]
-    assert 0.9e-3 <= min(radii) and max(radii) <= 1.5e-3
-    assert 1.05e-3 < sum(radii) / len(radii) < 1.3e-3
-    for seed in range(10):
-        RandomSubject(seed).Validate()
-        ArmModel(RandomSubject(seed), 140)
+    radii = np.array([RandomSubject(seed).radial_radius for seed in range(200)])
+    assert 0.85e-3 <= radii.min() and radii.max() <= 1.55e-3
+    assert abs(radii.mean() - 1.18e-3) < 0.05e-3
+    assert 0.12e-3 < radii.std() < 0.25e-3
+    for seed in range(200):
+        # Every random subject can be posed over the whole range.
+        lm = ArmModel(RandomSubject(seed), 90.0 if seed % 2 else 180.0).landmarks_A
+        assert np.isfinite(lm["wrist"]).all()
 
 
 @pytest.mark.parametrize("bad", ["V7", "v1", "", "atlas"])
