@@ -3,8 +3,9 @@
 What VMTK computes from the Voronoi diagram of a lumen surface, done here on a label mask:
 
 1. keep the largest 26-connected component of the lumen mask;
-2. skeletonise it (scikit-image), take the longest path through the skeleton graph (spurs
-   dropped), smooth it and resample it at a fixed arc-length spacing;
+2. find its two ends (farthest apart along the lumen) and the minimal path between them that
+   stays on the medial axis (cost length / EDT^2 on the voxel graph), smooth it and resample it
+   at a fixed arc-length spacing;
 3. at every point cast rays in the plane normal to the path to the lumen boundary (the boundary
    of the nearest-voxel lumen, located to ~1/500 voxel by bisection), and fit the ray lengths
    r(theta) by Fourier modes 0..2; then smooth the fit along the vessel. That is a smooth lumen
@@ -29,7 +30,7 @@ import logging
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import dijkstra
 
 from drake_us.atlas.pipeline.skin import BoundingBox
 from drake_us.errors import DrakeUsError
@@ -51,18 +52,14 @@ def LargestComponent(mask: np.ndarray) -> np.ndarray:
     return lab == keep
 
 
-def _SkeletonPath(mask: np.ndarray) -> np.ndarray:
-    """(P, 3) voxel indices along the longest path of the mask's skeleton, in order."""
-    from skimage.morphology import skeletonize
-
-    skel = skeletonize(mask)
-    ijk = np.argwhere(skel)
-    if len(ijk) < 2:
-        raise DrakeUsError("the vessel lumen is too short to have a centerline (under 2 voxels).")
-    index = -np.ones(skel.shape, dtype=np.int64)
+def _VoxelGraph(mask: np.ndarray):
+    """26-neighbour graph of the True voxels: (ijk (N, 3), rows, cols, edge lengths in voxels),
+    each undirected edge once."""
+    ijk = np.argwhere(mask)
+    index = -np.ones(mask.shape, dtype=np.int64)
     index[tuple(ijk.T)] = np.arange(len(ijk))
-    rows, cols, w = [], [], []
     padded = np.pad(index, 1, constant_values=-1)
+    rows, cols, w = [], [], []
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
             for dk in (-1, 0, 1):
@@ -73,24 +70,48 @@ def _SkeletonPath(mask: np.ndarray) -> np.ndarray:
                 rows.append(np.flatnonzero(ok))
                 cols.append(nb[ok])
                 w.append(np.full(ok.sum(), np.sqrt(di * di + dj * dj + dk * dk)))
-    rows, cols, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+    return ijk, np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+
+
+def _CentralPath(mask: np.ndarray) -> np.ndarray:
+    """(P, 3) voxel indices of a central path from one end of the lumen to the other.
+
+    The ends are the two voxels farthest apart along the lumen (geodesic distance, found by two
+    Dijkstra sweeps); the path between them minimises the sum of length / EDT^2, which keeps it
+    on the medial axis (the minimal-path idea behind VMTK's centerlines). Unlike a thinning
+    skeleton it has no spurs and does not collapse on short, wide or flat-ended lumens.
+    """
+    ijk, rows, cols, w = _VoxelGraph(mask)
     n = len(ijk)
-    graph = coo_matrix((np.r_[w, w], (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)).tocsr()
-    ncomp, comp = connected_components(graph, directed=False)
-    if ncomp > 1:
-        big = np.argmax(np.bincount(comp))
-        keep = np.flatnonzero(comp == big)
-        graph = graph[keep][:, keep]
-        ijk = ijk[keep]
-    # Longest shortest path (tree diameter): farthest node from any node, then farthest from it.
-    d0 = dijkstra(graph, indices=0)
+    if n < 2 or len(rows) == 0:
+        raise DrakeUsError("the vessel lumen is too small to have a centerline (under 2 voxels).")
+
+    def Graph(weights):
+        return coo_matrix((np.r_[weights, weights], (np.r_[rows, cols], np.r_[cols, rows])),
+                          shape=(n, n)).tocsr()
+
+    geo = Graph(w)
+    d0 = dijkstra(geo, indices=0)
     a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
-    da, pred = dijkstra(graph, indices=a, return_predecessors=True)
+    da = dijkstra(geo, indices=a)
     b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
+    edt = ndimage.distance_transform_edt(mask)[tuple(ijk.T)]
+    cost = w * 0.5 * (1.0 / edt[rows] ** 2 + 1.0 / edt[cols] ** 2)
+    _, pred = dijkstra(Graph(cost), indices=a, return_predecessors=True)
     path = [b]
     while path[-1] != a:
         path.append(int(pred[path[-1]]))
-    return ijk[np.array(path[::-1])].astype(float)
+    path = np.array(path[::-1])
+    # The ends sit on the rims of the end caps; the path bends from there to the axis within
+    # about a radius: cut that off (1.5 median radii from each end).
+    p = ijk[path].astype(float)
+    reach = 1.5 * np.median(edt[path])
+    keep = ((np.linalg.norm(p - p[0], axis=1) > reach)
+            & (np.linalg.norm(p - p[-1], axis=1) > reach))
+    if keep.sum() < 2:
+        raise DrakeUsError("the vessel lumen is too short for its width to have a centerline.")
+    first, last = np.flatnonzero(keep)[[0, -1]]
+    return p[first:last + 1]
 
 
 def _ResampleSmooth(p: np.ndarray, spacing_mm: float, smooth_mm: float) -> np.ndarray:
@@ -214,7 +235,7 @@ def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
     offset = lo * h_mm
     sampler = _LumenSampler(crop, h_mm)
 
-    path = _SkeletonPath(crop) * h_mm
+    path = _CentralPath(crop) * h_mm
     p = _ResampleSmooth(path, spacing_mm, smooth_mm)
     # Search rays out to a few times the largest inscribed ball of the voxel mask.
     edt_max = float(ndimage.distance_transform_edt(crop).max()) * h_mm
