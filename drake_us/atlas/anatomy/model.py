@@ -504,6 +504,9 @@ class ArmModel:
 
     def Truth(self) -> dict:
         """Every model parameter and derived pose quantity, JSON-able (metres, degrees)."""
+        from drake_us.atlas.anatomy.drake_model import (FRICTION_COEFFICIENT, HUNT_CROSSLEY_DISSIPATION_S_PER_M,
+                                                        HYDROELASTIC_MODULUS_PA)
+
         lm = self.landmarks_A
         return {
             "subject": dataclasses.asdict(self.subject),
@@ -514,6 +517,13 @@ class ArmModel:
             "upperarm_length_table_plane_m": self.l_u,
             "forearm_length_table_plane_m": self.l_f,
             "elbow_bend_radius_m": ELBOW_BEND_RADIUS_M,
+            "tube_sigma_range_m": [self.sigma_min, self.sigma_max],
+            "bifurcation_sigma_m": self.l_u + self.subject.bifurcation_below_elbow,
+            "hand": "omitted; the forearm ends wrist_margin past the wrist joint centre",
+            "drake_model": {"links": ["upperarm", "forearm"], "split_sigma_m": self.l_u,
+                            "hydroelastic_modulus_Pa": HYDROELASTIC_MODULUS_PA,
+                            "hunt_crossley_dissipation_s_per_m": HUNT_CROSSLEY_DISSIPATION_S_PER_M,
+                            "friction": FRICTION_COEFFICIENT},
             "landmarks_A_m": {k: v.tolist() for k, v in lm.items()},
             "labels": dict(LABELS),
             "vessel_radius_m": {name: v.radius for name, v in self._vessels.items()},

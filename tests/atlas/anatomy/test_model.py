@@ -137,3 +137,20 @@ def test_truth_is_json_and_complete():
     assert truth["subject"]["radial_radius"] == RandomSubject(7).radial_radius
     assert set(truth["landmarks_A_m"]) == {"shoulder", "elbow", "wrist"}
     assert truth["labels"]["radial_artery"] == 8
+
+
+@pytest.mark.parametrize("elbow_deg", [90.0, 112.0, 135.0, 158.0, 180.0])
+@pytest.mark.parametrize("subject", ["V4", "V5", 17, 23])
+def test_tube_coordinates_round_trip_inside_the_limb(subject, elbow_deg):
+    # Unique tube coordinates everywhere inside the limb, the elbow bend included: posing never
+    # folds tissue onto itself.
+    model = ArmModel(RandomSubject(subject) if isinstance(subject, int) else subject, elbow_deg)
+    rng = np.random.default_rng(1)
+    sigma = rng.uniform(model.sigma_min, model.sigma_max, 20_000)
+    a, b = model.CrossSection(sigma)
+    u = rng.uniform(-1.0, 1.0, sigma.shape) * a
+    w = rng.uniform(-1.0, 1.0, sigma.shape) * b
+    p = model.FromTube(sigma, u, w)
+    sigma2, u2 = model.TubeFromXY(p[:, 0], p[:, 1])
+    assert np.abs(sigma2 - sigma).max() < 1e-9
+    assert np.abs(u2 - u).max() < 1e-9
