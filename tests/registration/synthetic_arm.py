@@ -100,3 +100,22 @@ def Perturb(joints: dict, rng, magnitude_m: float) -> dict:
         d = rng.normal(size=3)
         out[k] = v + magnitude_m * d / np.linalg.norm(d)
     return out
+
+
+TARGET_ARM = dict(upper_len_m=0.33, fore_len_m=0.24, upper_radii=((0.055, 0.045), (0.045, 0.040)),
+                  fore_radii=((0.045, 0.036), (0.030, 0.022)))
+
+
+def MakeSyntheticCase(elbow_deg: float = 140.0, seed: int = 0, *, num_target: int = 12000,
+                      num_source: int = 20000):
+    """``(source ArmCloud, path (K,3), target ArmCloud, truth (M,3))``: a straight source and a
+    bent, rescaled, one-sided, noisy target with joints off by 1 cm."""
+    from drake_us.registration.register import ArmCloud
+
+    rng = np.random.default_rng(seed)
+    src = SyntheticArm()
+    pS, nS = src.Surface(num_source, rng)
+    tgt = SyntheticArm(elbow_deg=elbow_deg, **TARGET_ARM)
+    pT, _ = tgt.Surface(num_target, rng, visible_only=True, noise_m=0.001)
+    return (ArmCloud(pS, src.Joints(), nS), src.PathPoints(100),
+            ArmCloud(pT, Perturb(tgt.Joints(), rng, 0.01)), tgt.PathPoints(3000, start=0.2, end=1.05))
