@@ -15,7 +15,7 @@ import numpy as np
 
 from drake_us.errors import DrakeUsError
 from drake_us.perception.camera import CameraIntrinsics, CleanDepth
-from drake_us.perception.extraction import BackProject
+from drake_us.perception.extraction import ArmExtraction, BackProject
 
 
 @dataclasses.dataclass
@@ -84,3 +84,49 @@ def ReadPly(path) -> tuple[np.ndarray, np.ndarray]:
     if len(cloud.points) == 0:
         raise DrakeUsError(f"The point cloud {path} is empty or unreadable.")
     return np.asarray(cloud.points), np.asarray(cloud.normals)
+
+
+def JointPositions(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
+                   extraction: ArmExtraction) -> dict:
+    """3D joint centres in C (name -> (3,), metres) from their pixels and the extracted masks.
+
+    The skin point under a joint is the median of the valid arm-mask pixels in a 7 x 7 patch
+    around it. With the table plane known (robust mode), the joint centre is placed halfway
+    between that skin point and the table (an arm lying on a table has its joint centres about
+    half its thickness down); where the joint is hidden (no valid arm pixel: an occluding robot
+    link, dropout), the pixel's ray is cut with the plane at half the median skin height of the
+    segments meeting there. Paper mode returns the skin point and needs the joint visible.
+    """
+    depth = CleanDepth(depth_m)
+    p = BackProject(depth, intrinsics)
+    arm = extraction.forearm_mask | extraction.upperarm_mask
+    plane = extraction.table_plane_C
+    segments = {"wrist": (extraction.forearm_mask,), "elbow": (extraction.forearm_mask,
+                                                               extraction.upperarm_mask),
+                "shoulder": (extraction.upperarm_mask,)}
+    out = {}
+    for name, uv in joints_px.items():
+        u, v = int(round(uv[0])), int(round(uv[1]))
+        rows, cols = slice(max(0, v - 3), v + 4), slice(max(0, u - 3), u + 4)
+        patch = p[rows, cols][arm[rows, cols]].reshape(-1, 3)
+        patch = patch[np.isfinite(patch[:, 2])]
+        if len(patch) >= 5:
+            q = np.median(patch, axis=0)
+            if plane is not None:
+                q = q - 0.5 * (plane[:3] @ q + plane[3]) * plane[:3]
+        elif plane is not None:
+            mask = np.zeros_like(arm)
+            for m in segments.get(name, (arm,)):
+                mask |= m
+            pts = p[mask]
+            pts = pts[np.isfinite(pts[:, 2])]
+            if len(pts) == 0:
+                raise DrakeUsError(f"No valid arm depth to place the {name} in 3D.")
+            h = 0.5 * float(np.median(pts @ plane[:3] + plane[3]))
+            ray = np.array([(uv[0] - intrinsics.cx) / intrinsics.fx,
+                            (uv[1] - intrinsics.cy) / intrinsics.fy, 1.0])
+            q = ray * (h - plane[3]) / (plane[:3] @ ray)
+        else:
+            raise DrakeUsError(f"No valid arm depth at the {name} pixel ({u}, {v}).")
+        out[name] = q
+    return out

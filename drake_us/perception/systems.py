@@ -17,9 +17,8 @@ from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from drake_us.errors import DrakeUsError
 from drake_us.perception.camera import CameraIntrinsics, CleanDepth, DepthNoiseModel, ReplaySource
-from drake_us.perception.clouds import CloudConfig, MaskCloud, SegmentCloud
-from drake_us.perception.extraction import (
-    JOINT_NAMES, ArmExtractionConfig, BackProject, ExtractArm)
+from drake_us.perception.clouds import CloudConfig, JointPositions, MaskCloud, SegmentCloud
+from drake_us.perception.extraction import JOINT_NAMES, ArmExtractionConfig, ExtractArm
 from drake_us.perception.keypoints import (
     JointKeypoints, SimulatedKeypointConfig, SimulatedKeypointDetector)
 
@@ -165,26 +164,6 @@ class ArmTarget:
     upperarm_mask: np.ndarray
 
 
-def JointPositions(depth_m, intrinsics, joints_px, table_plane_C=None) -> dict:
-    """3D joints in C from their pixels: the skin point under each pixel (median depth of a 7 x 7
-    patch), moved halfway down to the table when the plane is known (an arm lying on a table has
-    its joint centres about half its thickness below the top skin)."""
-    p = BackProject(CleanDepth(depth_m), intrinsics)
-    out = {}
-    for name, uv in joints_px.items():
-        u, v = int(round(uv[0])), int(round(uv[1]))
-        patch = p[max(0, v - 3):v + 4, max(0, u - 3):u + 4].reshape(-1, 3)
-        patch = patch[np.isfinite(patch[:, 2])]
-        if len(patch) == 0:
-            raise DrakeUsError(f"No valid depth at the {name} pixel ({u}, {v}).")
-        q = np.median(patch, axis=0)
-        if table_plane_C is not None:
-            n, d = table_plane_C[:3], table_plane_C[3]
-            q = q - 0.5 * (n @ q + d) * n
-        out[name] = q
-    return out
-
-
 def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
                   extraction: ArmExtractionConfig | None = None,
                   cloud: CloudConfig | None = None) -> ArmTarget:
@@ -193,7 +172,7 @@ def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
     result = ExtractArm(depth_m, intrinsics, joints_px, extraction)
     fore = MaskCloud(depth_m, intrinsics, result.forearm_mask, cloud, X_BC)
     upper = MaskCloud(depth_m, intrinsics, result.upperarm_mask, cloud, X_BC)
-    joints_C = JointPositions(depth_m, intrinsics, joints_px, result.table_plane_C)
+    joints_C = JointPositions(depth_m, intrinsics, joints_px, result)
     joints_B = {n: X_BC @ p for n, p in joints_C.items()}
     return ArmTarget(forearm=fore, upperarm=upper, joints_B=joints_B,
                      forearm_mask=result.forearm_mask, upperarm_mask=result.upperarm_mask)

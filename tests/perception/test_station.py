@@ -39,3 +39,48 @@ def test_all_volunteers_at_three_angles(tmp_path):
     ious = np.array(ious)
     assert ious.mean(axis=0).min() >= 0.95
     assert ious.min() >= 0.90
+
+
+def test_station_diagram_camera_source_keypoints_perception(tmp_path):
+    """The station's camera ports -> CameraSource (noise) -> ArmPerception with the simulated
+    keypoint sensor model; the target clouds lie on the volunteer's skin in B."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_us.atlas.anatomy import ArmModel, GetSubject
+    from drake_us.paths import DEFAULT_SCENARIO_FILE
+    from drake_us.perception.simulation import StationIntrinsics, _EnsureObjNormals
+    from drake_us.perception.systems import ArmPerception, CameraSource, SimulatedKeypoints
+    from drake_us.scenario import LoadScenario
+    from drake_us.station import MakeScanStation
+
+    arm = ArmModel(GetSubject("V3"), 120)
+    sdf = arm.WriteDrakeModel(tmp_path)
+    _EnsureObjNormals(tmp_path)
+    scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name="Sim")
+    scenario.patient.model = str(sdf)
+    K = StationIntrinsics(scenario)
+    X_WA = scenario.patient.X_WA.GetDeterministicValue()
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(scenario, None))
+    cam = builder.AddSystem(CameraSource(K, noise=DepthNoiseModel(), seed=1))
+    kp = builder.AddSystem(SimulatedKeypoints(
+        {n: X_WA @ p for n, p in arm.landmarks_A.items()}, K, seed=2))
+    perc = builder.AddSystem(ArmPerception(K))
+    builder.Connect(station.GetOutputPort("camera.rgb_image"), cam.GetInputPort("rgb_image"))
+    builder.Connect(station.GetOutputPort("camera.depth_image"), cam.GetInputPort("depth_image"))
+    builder.Connect(station.GetOutputPort("camera.X_BC"), cam.GetInputPort("X_BC"))
+    builder.Connect(cam.GetOutputPort("X_BC"), kp.GetInputPort("X_BC"))
+    builder.Connect(cam.GetOutputPort("depth_image"), perc.GetInputPort("depth_image"))
+    builder.Connect(cam.GetOutputPort("X_BC"), perc.GetInputPort("X_BC"))
+    builder.Connect(kp.GetOutputPort("joints"), perc.GetInputPort("joints"))
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    target = perc.GetOutputPort("target").Eval(perc.GetMyContextFromRoot(ctx))
+    p_AS, _ = arm.SampleSkin(2e-3)
+    from scipy.spatial import cKDTree
+    tree = cKDTree(np.asarray([X_WA @ p for p in p_AS]))
+    for seg in (target.forearm, target.upperarm):
+        dist, _ = tree.query(seg.p_B)
+        assert len(seg.p_B) > 300 and np.median(dist) < 0.003
+    for n, p in arm.landmarks_A.items():
+        assert np.linalg.norm(target.joints_B[n] - X_WA @ p) < 0.03

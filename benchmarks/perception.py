@@ -1,0 +1,86 @@
+"""Perception figures: extraction time per 640 x 576 frame, and (``--station``) the mask IoU table
+over the volunteers at 120/140/160 deg in the simulated station, for both modes. Prints one JSON
+line. Timings are medians over repeats; on a shared machine they are noisy."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+
+import numpy as np
+
+from drake_us.perception.camera import DepthNoiseModel
+from drake_us.perception.clouds import MaskCloud
+from drake_us.perception.extraction import ArmExtractionConfig, ElbowSideHalf, ExtractArm, MaskIoU
+from drake_us.perception.synthetic import RenderSyntheticArm, SyntheticArmScene
+
+
+def _Timing(repeats: int) -> dict:
+    frame = RenderSyntheticArm(
+        SyntheticArmScene(elbow_deg=140, camera_tilt_deg=20, num_clutter=4, torso=True),
+        noise=DepthNoiseModel(), rng=np.random.default_rng(0))
+    out = {}
+    for mode in ("robust", "paper"):
+        config = ArmExtractionConfig(mode=mode)
+        ExtractArm(frame.depth_m, frame.intrinsics, frame.joints_px, config)  # warm-up
+        t = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            r = ExtractArm(frame.depth_m, frame.intrinsics, frame.joints_px, config)
+            t.append(time.perf_counter() - t0)
+        out[f"extract_{mode}_ms_median"] = round(1e3 * float(np.median(t)), 2)
+        out[f"extract_{mode}_ms_min"] = round(1e3 * float(np.min(t)), 2)
+    t = []
+    for _ in range(max(1, repeats // 4)):
+        t0 = time.perf_counter()
+        MaskCloud(frame.depth_m, frame.intrinsics, r.forearm_mask)
+        MaskCloud(frame.depth_m, frame.intrinsics, r.upperarm_mask)
+        t.append(time.perf_counter() - t0)
+    out["clouds_both_segments_ms_median"] = round(1e3 * float(np.median(t)), 2)
+    return out
+
+
+def _Station() -> dict:
+    from drake_us.atlas.anatomy import SUBJECT_IDS
+    from drake_us.perception.simulation import RenderVolunteer
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for subject in SUBJECT_IDS:
+            for angle in (120, 140, 160):
+                frame = RenderVolunteer(subject, angle, f"{tmp}/{subject}_{angle}")
+                half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"],
+                                     frame.joints_px["shoulder"])
+                depth = DepthNoiseModel().Apply(frame.depth_m, np.random.default_rng(angle))
+                row = {"subject": subject, "elbow_deg": angle}
+                for mode in ("robust", "paper"):
+                    for noisy, d in (("noisy", depth), ("ideal", frame.depth_m)):
+                        r = ExtractArm(d, frame.intrinsics, frame.joints_px,
+                                       ArmExtractionConfig(mode=mode))
+                        row[f"{mode}_{noisy}_forearm"] = round(
+                            MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
+                        row[f"{mode}_{noisy}_upperarm_half"] = round(
+                            MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
+                rows.append(row)
+    keys = [k for k in rows[0] if k not in ("subject", "elbow_deg")]
+    summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),
+                   "min": round(float(np.min([r[k] for r in rows])), 4)} for k in keys}
+    return {"station_iou_rows": rows, "station_iou_summary": summary}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--station", action="store_true",
+                        help="also render the volunteers in the station (about 2 minutes)")
+    args = parser.parse_args()
+    out = {"frame": "640x576", **_Timing(args.repeats)}
+    if args.station:
+        out.update(_Station())
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
