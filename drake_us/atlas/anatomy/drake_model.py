@@ -32,7 +32,6 @@ def _PrismTets(v: np.ndarray) -> np.ndarray:
     Uses the minimum-vertex-index rule (Dompierre et al. 1999) so that the diagonals chosen on a
     quad face shared by two prisms agree.
     """
-    out = []
     # Rotations/flips of the prism that bring its minimum vertex to slot 0.
     perms = np.array([[0, 1, 2, 3, 4, 5], [1, 2, 0, 4, 5, 3], [2, 0, 1, 5, 3, 4],
                       [3, 5, 4, 0, 2, 1], [4, 3, 5, 1, 0, 2], [5, 4, 3, 2, 1, 0]])

@@ -52,8 +52,7 @@ def test_patient_sdf_loads_with_compliant_contact(tmp_path, elbow_deg):
     assert inspector.CollisionFiltered(upper_id, fore_ids[0])
     # Separate skin-coloured visuals per link, so a label image tells the segments apart.
     for body in (upper, fore):
-        (visual,) = plant.GetVisualGeometriesForBody(body) if hasattr(plant, "GetVisualGeometriesForBody") else \
-            [g for g in inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)]
+        (visual,) = inspector.GetGeometries(plant.GetBodyFrameIdOrThrow(body.index()), Role.kIllustration)
         assert inspector.GetName(visual).endswith("_visual")
     # Model frame = A: the link frames coincide with the model frame.
     X_WA = plant.GetFrameByName("__model__", patient).CalcPoseInWorld(plant_context)
