@@ -91,8 +91,11 @@ class ArmExtractionConfig:
     table_height_floor_m: float = 0.006
     # Robust mode: RANSAC inlier distance of the table plane fit, metres.
     plane_distance_m: float = 0.004
-    # Robust mode: RANSAC iterations.
-    plane_iterations: int = 300
+    # Robust mode: RANSAC hypotheses (three random pixels each); 100 find a plane holding a
+    # third of the pixels with probability 1 - (1 - 1/27)^100 = 0.98, half of them 0.99999.
+    plane_iterations: int = 100
+    # Robust mode: pixels each hypothesis is scored on.
+    plane_score_points: int = 2000
     # Robust mode: fit the plane to every n-th pixel in both directions.
     plane_stride_px: int = 4
     # Robust mode: ignore pixels within this many metres of the arm's joints when fitting.
@@ -161,18 +164,24 @@ def FitTablePlane(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
     ok = norm > 1e-12
     n = n[ok] / norm[ok, None]
     d = -np.einsum("ij,ij->i", n, tri[ok, 0])
-    score_pts = p[rng.integers(0, len(p), size=min(len(p), 3000))]
-    scores = (np.abs(score_pts @ n.T + d) < config.plane_distance_m).sum(0)
+    q = p[rng.integers(0, len(p), size=min(len(p), config.plane_score_points))]
+    # Broadcast products, not a matrix product: BLAS threads fight on a busy machine.
+    dist = q[:, :1] * n[:, 0] + q[:, 1:2] * n[:, 1] + q[:, 2:] * n[:, 2] + d
+    scores = np.count_nonzero(np.abs(dist) < config.plane_distance_m, axis=0)
     best = int(np.argmax(scores))
     plane = np.append(n[best], d[best])
+
+    def Distance(plane):
+        return p[:, 0] * plane[0] + p[:, 1] * plane[1] + p[:, 2] * plane[2] + plane[3]
+
     for _ in range(2):
-        inl = p[np.abs(p @ plane[:3] + plane[3]) < config.plane_distance_m]
+        inl = p[np.abs(Distance(plane)) < config.plane_distance_m]
         if len(inl) < 3:
             break
         c = inl.mean(0)
         normal = np.linalg.svd(inl - c, full_matrices=False)[2][2]
         plane = np.append(normal, -normal @ c)
-    inliers = np.abs(p @ plane[:3] + plane[3]) < config.plane_distance_m
+    inliers = np.abs(Distance(plane)) < config.plane_distance_m
     if plane[3] < 0:  # the camera (origin) must be on the +n side
         plane = -plane
     if inliers.sum() < 0.2 * len(p):
@@ -382,8 +391,11 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         image = depth * np.float32(1e3)
     else:
         plane = FitTablePlane(depth, intrinsics, config)
-        p = BackProject(depth, intrinsics)
-        image = -(p @ plane[:3].astype(np.float32)) * np.float32(1e3)
+        # -n . p_C with p_C = z (x_n, y_n, 1): separable in u and v, one pass over the image.
+        a = plane[0] * (np.arange(depth.shape[1]) - intrinsics.cx) / intrinsics.fx
+        b = plane[1] * (np.arange(depth.shape[0]) - intrinsics.cy) / intrinsics.fy + plane[2]
+        ray = -(a[None, :] + b[:, None]).astype(np.float32) * np.float32(1e3)
+        image = depth * ray
         floor_mm = (plane[3] - config.table_height_floor_m) * 1e3
     w, e, s = joints["wrist"], joints["elbow"], joints["shoulder"]
     # Pixels per metre at the arm's depth, from the valid depth around the joints.
