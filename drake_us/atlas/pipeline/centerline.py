@@ -271,19 +271,22 @@ def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
     return np.column_stack([p[keep] + offset, radius[keep]])
 
 def MeasureCrossSectionRadii(mask: np.ndarray, h_mm: float, centerline_mm: np.ndarray, *,
-                             half_width_mm: float | None = None, step_mm: float = 0.02) -> np.ndarray:
+                             half_width_mm: float | None = None, step_mm: float = 0.04) -> np.ndarray:
     """Area-equivalent lumen radius (mm) of the cross-section at every centerline point.
 
     ``mask`` (I, J, K bool) is sampled by nearest voxel on a fine grid (``step_mm``) in the plane
     normal to the centerline (tangent from neighbouring points); the area of the lumen region
     connected to the centre point gives r = sqrt(area / pi). ``centerline_mm``: (M, >=3) positions
-    in the scaled index frame V (mm). Returns (M,) radii, NaN where the centre is outside the lumen.
+    in the scaled index frame V (mm), optionally radii (mm) in column 3, which size the sampled
+    square (default half width max(4 mm, 2.5 r_max + 2 h)). Returns (M,) radii (mm), NaN where
+    the centre is outside the lumen.
     """
     p = np.asarray(centerline_mm, dtype=float)[:, :3]
     t = _Tangents(p)
     a, b = _NormalPlaneBasis(t)
     if half_width_mm is None:
-        half_width_mm = 8.0 * h_mm + 4.0
+        r_max = float(np.max(centerline_mm[:, 3])) if np.shape(centerline_mm)[1] > 3 else 2.0
+        half_width_mm = max(4.0, 2.5 * r_max + 2.0 * h_mm)
     g = np.arange(-half_width_mm, half_width_mm + step_mm / 2, step_mm)
     uu, vv = np.meshgrid(g, g, indexing="ij")
     centre = (len(g) // 2, len(g) // 2)

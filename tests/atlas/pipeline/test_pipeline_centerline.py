@@ -33,7 +33,7 @@ def test_centerline_and_radius_on_bent_tube(radius_mm):
     assert dist.mean() < 0.06 and dist.max() < 0.15, (dist.mean(), dist.max())
     # The tube spans 56 mm of x; the centerline covers it but for the end caps.
     assert len(c) > 48
-    measured = MeasureCrossSectionRadii(mask, grid.h_mm, c, half_width_mm=5.0, step_mm=0.025)
+    measured = MeasureCrossSectionRadii(mask, grid.h_mm, c)
     assert not np.any(np.isnan(measured))
     assert np.mean(np.abs(c[:, 3] - measured)) < 0.05
     assert np.mean(np.abs(c[:, 3] - radius_mm)) < 0.08
