@@ -200,6 +200,7 @@ class HybridImpedanceLaw:
         if (np.abs(tau) <= self._tau_max).all() and (np.abs(v_next) <= self._v_max).all():
             return tau, False
         import qpsolvers
+        import scipy.sparse
 
         g = np.zeros(self._n) if gravity_torque is None else gravity_torque
         # min |tau - tau_des|^2  s.t.  -tau_max <= tau <= tau_max,
@@ -208,7 +209,8 @@ class HybridImpedanceLaw:
         G = np.vstack([A, -A])
         b0 = v - A @ g
         hvec = np.concatenate([self._v_max - b0, self._v_max + b0])
-        sol = qpsolvers.solve_qp(self._eye_n, -tau, G, hvec, lb=-self._tau_max, ub=self._tau_max,
+        sol = qpsolvers.solve_qp(scipy.sparse.identity(self._n, format="csc"), -tau,
+                                 scipy.sparse.csc_matrix(G), hvec, lb=-self._tau_max, ub=self._tau_max,
                                  solver="osqp", eps_abs=1e-7, eps_rel=1e-7, polishing=True,
                                  raise_error=False)
         if sol is None:

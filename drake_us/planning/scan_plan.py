@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.trajectories import PiecewisePose
+from pydrake.trajectories import PiecewisePolynomial, PiecewisePose
 
 from drake_us.errors import DrakeUsError
 from drake_us.planning.blending import BlendingConfig
@@ -39,6 +39,11 @@ class ScanConfig:
     descend_speed_m_s: float = 0.008
     # Longest descend travel past the hover pose before giving up (no contact), m.
     max_descend_m: float = 0.06
+    # After contact the probe presses at the first pose until the force has stayed within
+    # settle_band_N of the target for settle_time_s (at most max_press_s), then the scan starts.
+    settle_band_N: float = 0.3
+    settle_time_s: float = 0.3
+    max_press_s: float = 5.0
     # Lift-off distance along the beam after the scan, m, and its duration, s.
     liftoff_distance_m: float = 0.05
     liftoff_duration_s: float = 2.0
@@ -85,7 +90,12 @@ class ScanPlan:
 
 def _Segment(ik: PathIk, q_path: np.ndarray, timing: TimingConfig, speed: float) -> Segment:
     p = ik.TipPositions(q_path)
-    joints = TimeJointPath(q_path, p, timing, speed_limit_m_s=speed)
+    if np.max(np.abs(q_path - q_path[0])) < 1e-9:
+        # Nothing to move (e.g. the robot already is at the approach pose): a short rest.
+        rest = PiecewisePolynomial.FirstOrderHold([0.0, 0.01], np.column_stack([q_path[0]] * 2))
+        joints = TimedPath(trajectory=rest, duration=0.01, solve_time_s=0.0)
+    else:
+        joints = TimeJointPath(q_path, p, timing, speed_limit_m_s=speed)
     n = max(int(np.ceil(joints.duration / 0.02)), 2) + 1
     ts = np.linspace(0.0, joints.duration, n)
     qs = np.array([joints.q(t) for t in ts])

@@ -23,7 +23,37 @@ _OFF_P = slice(3, 5)
 _OFF_V = slice(5, 7)
 _OFF_A = slice(7, 9)
 _ABORTED = 9       # 1 if the descend found no contact (lift off and go home without scanning)
-_SIZE = 10
+_CONTACT_T = 10    # time of first contact in the descend, s (-1: none yet)
+_SETTLED_T = 11    # since when the force has been within the settling band, s
+_SIZE = 12
+
+
+class _Table:
+    """A Segment sampled at the control period: command rows looked up, not recomputed."""
+
+    def __init__(self, segment: Segment, period_s: float):
+        n = int(np.floor(segment.duration / period_s)) + 1
+        ts = np.minimum(np.arange(n + 1) * period_s, segment.duration)
+        self.period = period_s
+        self.duration = segment.duration
+        self.p = np.empty((n + 1, 3))
+        self.R = np.empty((n + 1, 3, 3))
+        self.V = np.zeros((n + 1, 6))
+        self.q = np.empty((n + 1, 7))
+        for k, t in enumerate(ts):
+            X = segment.poses.GetPose(t)
+            self.p[k] = X.translation()
+            self.R[k] = X.rotation().matrix()
+            if 0.0 < t < segment.duration:
+                self.V[k] = segment.poses.GetVelocity(t)
+            self.q[k] = segment.joints.q(t)
+        self._last = n
+
+    def Row(self, tau: float):
+        """Nearest sample at or before tau (ticks fall on the grid), clamped to the ends."""
+        k = int(tau / self.period + 1e-6)
+        k = 0 if k < 0 else (self._last if k > self._last else k)
+        return self.p[k], self.R[k], self.V[k], self.q[k]
 
 
 def _MinJerk(s: float) -> tuple[float, float]:
@@ -50,7 +80,9 @@ class ScanTrajectorySource(LeafSystem):
     scan, m (the centering system); blended in with ruckig so the command never jumps.
     ``command``: see drake_us.planning.command. ``phase``: (1,) the Phase value.
     Phases: approach (home -> above the first pose), descend (along the beam until the force
-    reaches ``contact_force_N``), scan, liftoff, home, done.
+    reaches ``contact_force_N``, then pressing at the first pose in force control until the force
+    has stayed within ``settle_band_N`` of the target for ``settle_time_s``), scan, liftoff, home,
+    done.
     """
 
     def __init__(self, plan: ScanPlan, *, period_s: float = 0.001):
@@ -65,6 +97,8 @@ class ScanTrajectorySource(LeafSystem):
         self._command_port = self.DeclareVectorOutputPort("command", cmd.SIZE, self._CalcCommand)
         self.DeclareVectorOutputPort("phase", 1, self._CalcPhase,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self._tables = {name: _Table(getattr(plan, name), period_s)
+                         for name in ("approach", "scan", "home", "home_from_hover")}
         self._R_hover = plan.X_WP_hover.rotation().matrix()
         self._p_hover = plan.X_WP_hover.translation()
         self._R_lift = plan.X_WP_lift.rotation().matrix()
@@ -72,22 +106,25 @@ class ScanTrajectorySource(LeafSystem):
         X_end = plan.scan.poses.GetPose(plan.scan.duration)
         self._p_scan_end = X_end.translation()
         self._buffer = np.zeros(cmd.SIZE)
+        self.DeclareInitializationDiscreteUpdateEvent(self._Initialize)
+
+    def _Initialize(self, context, discrete_state):
+        x = np.zeros(_SIZE)
+        x[_CONTACT_T] = -1.0
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
 
     def get_command_output_port(self):
         return self._command_port
 
     # --- the command at time t in the given state --------------------------------------
-    def _Segment(self, out, segment: Segment, tau: float, phase: int, force: float, offset=None):
-        tau = min(max(tau, 0.0), segment.duration)
-        X = segment.poses.GetPose(tau)
-        V = segment.poses.GetVelocity(tau) if 0.0 < tau < segment.duration else np.zeros(6)
-        R = X.rotation().matrix()
-        p = X.translation()
-        if offset is not None:
+    def _Segment(self, out, name: str, tau: float, phase: int, force: float, offset=None):
+        p, R, V, q = self._tables[name].Row(tau)
+        if offset is not None and (offset[0][0] != 0.0 or offset[0][1] != 0.0
+                                   or offset[1][0] != 0.0 or offset[1][1] != 0.0):
             p = p + R[:, :2] @ offset[0]
             V = V.copy()
             V[3:] += R[:, :2] @ offset[1]
-        cmd.PackCommand(out, p, R, V, segment.joints.q(tau), force, phase)
+        cmd.PackCommand(out, p, R, V, q, force, phase)
 
     def _Line(self, out, R, p0, direction_W, distance, velocity, q_ref, phase, offset=None):
         p = p0 + distance * direction_W
@@ -104,14 +141,17 @@ class ScanTrajectorySource(LeafSystem):
         tau = t - x[_T0]
         offset = (x[_OFF_P], x[_OFF_V])
         if phase == Phase.APPROACH:
-            self._Segment(out, plan.approach, tau, phase, 0.0)
+            self._Segment(out, "approach", tau, phase, 0.0)
+        elif phase == Phase.DESCEND and x[_CONTACT_T] >= 0.0:
+            # In contact: press at the first path pose until the force has settled at the target.
+            self._Segment(out, "scan", 0.0, phase, c.target_force_N)
         elif phase == Phase.DESCEND:
             d = min(c.descend_speed_m_s * tau, c.max_descend_m)
             v = c.descend_speed_m_s if d < c.max_descend_m else 0.0
             self._Line(out, self._R_hover, self._p_hover, self._R_hover[:, 2], d, v,
                        plan.q_hover, phase)
         elif phase == Phase.SCAN:
-            self._Segment(out, plan.scan, tau, phase, c.target_force_N, offset)
+            self._Segment(out, "scan", tau, phase, c.target_force_N, offset)
         elif phase == Phase.LIFTOFF:
             s, ds = _MinJerk(tau / c.liftoff_duration_s)
             if x[_ABORTED] > 0.5:
@@ -124,11 +164,10 @@ class ScanTrajectorySource(LeafSystem):
                 self._Line(out, R, self._p_scan_end, -R[:, 2], dist * s,
                            dist * ds / c.liftoff_duration_s, plan.q_scan[-1], phase, offset)
         elif phase == Phase.HOME:
-            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
-            self._Segment(out, segment, tau, phase, 0.0)
+            self._Segment(out, "home_from_hover" if x[_ABORTED] > 0.5 else "home", tau, phase, 0.0)
         else:
-            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
-            self._Segment(out, segment, segment.duration, Phase.DONE, 0.0)
+            name = "home_from_hover" if x[_ABORTED] > 0.5 else "home"
+            self._Segment(out, name, self._tables[name].duration, Phase.DONE, 0.0)
 
     def _CalcCommand(self, context, output):
         x = context.get_discrete_state(self._state_index).get_value()
@@ -148,11 +187,24 @@ class ScanTrajectorySource(LeafSystem):
         new_phase = phase
         if phase == Phase.APPROACH and tau >= plan.approach.duration:
             new_phase = Phase.DESCEND
+        elif phase == Phase.DESCEND and x[_CONTACT_T] >= 0.0:
+            force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
+            if abs(force - c.target_force_N) > c.settle_band_N:
+                x[_SETTLED_T] = t
+            if t - x[_SETTLED_T] >= c.settle_time_s:
+                new_phase = Phase.SCAN
+                _log.info("t=%.3f s: contact force settled at %.2f N; scanning", t, force)
+            elif t - x[_CONTACT_T] > c.max_press_s:
+                new_phase = Phase.LIFTOFF
+                x[_ABORTED] = 1.0
+                _log.warning("t=%.3f s: contact force did not settle at the target within %.1f s;"
+                             " lifting off", t, c.max_press_s)
         elif phase == Phase.DESCEND:
             force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
             depth = min(c.descend_speed_m_s * tau, c.max_descend_m)
             if force >= c.contact_force_N:
-                new_phase = Phase.SCAN
+                x[_CONTACT_T] = t
+                x[_SETTLED_T] = t
                 _log.info("t=%.3f s: contact at %.1f N after %.1f mm of descend", t, force,
                           depth * 1e3)
             elif depth >= c.max_descend_m:
@@ -167,8 +219,8 @@ class ScanTrajectorySource(LeafSystem):
                 np.max(np.abs(x[_OFF_P])) < 1e-5 and np.max(np.abs(x[_OFF_V])) < 1e-6):
             new_phase = Phase.HOME
         elif phase == Phase.HOME:
-            segment = plan.home_from_hover if x[_ABORTED] > 0.5 else plan.home
-            if tau >= segment.duration:
+            name = "home_from_hover" if x[_ABORTED] > 0.5 else "home"
+            if tau >= self._tables[name].duration:
                 new_phase = Phase.DONE
         if new_phase != phase:
             x[_PHASE] = new_phase
@@ -177,7 +229,8 @@ class ScanTrajectorySource(LeafSystem):
         target = np.zeros(2)
         if new_phase == Phase.SCAN and self._correction_port.HasValue(context):
             target = self._correction_port.Eval(context)
-        if new_phase in (Phase.SCAN, Phase.LIFTOFF) or np.any(x[_OFF_P] != 0.0):
+        at_rest = not (x[_OFF_V].any() or x[_OFF_A].any())
+        if not (at_rest and np.array_equal(x[_OFF_P], target)):
             p, v, a = self._blender.Step(x[_OFF_P], x[_OFF_V], x[_OFF_A], target)
             x[_OFF_P], x[_OFF_V], x[_OFF_A] = p, v, a
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)

@@ -1,0 +1,130 @@
+"""Running a scan in simulation and measuring it: the force log and the tracking figures."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from drake_us.control.hybrid_impedance import ImpedanceConfig
+from drake_us.control.robot_model import MakeRobotModel
+from drake_us.control.safety import Mode, SafetyConfig
+from drake_us.planning import command as cmd
+from drake_us.planning.command import PHASE_NAMES, Phase
+from drake_us.planning.scan_plan import ScanPlan
+from drake_us.scan_diagram import MakeScanDiagram, ScanDiagram
+
+
+@dataclasses.dataclass
+class ScanLogs:
+    """Per-control-tick logs of a simulated scan (K ticks)."""
+
+    t: np.ndarray            # (K,) s
+    phase: np.ndarray        # (K,) Phase values (RETRACT where the supervisor retracted)
+    force_N: np.ndarray      # (K,) beam-axis contact force from Drake's contact results
+    target_N: np.ndarray     # (K,) force target of the command
+    command: np.ndarray      # (27, K)
+    state: np.ndarray        # (14, K)
+    status: np.ndarray       # (4, K) supervisor status
+    torque: np.ndarray       # (7, K) torque sent to the robot
+    wall_s: float            # wall-clock time of the simulation
+    sim_s: float             # simulated time
+
+
+def CollectLogs(scan: ScanDiagram, context, wall_s: float) -> ScanLogs:
+    """The logs of ``scan`` from the simulator's root ``context``."""
+    command = scan.command_log.FindLog(context)
+    n = command.data().shape[1]
+    status = scan.status_log.FindLog(context).data()[:, :n]
+    phase = command.data()[cmd.PHASE].copy()
+    phase[status[0] == Mode.RETRACT] = Phase.RETRACT
+    return ScanLogs(
+        t=command.sample_times(), phase=phase,
+        force_N=scan.force_log.FindLog(context).data()[0, :n],
+        target_N=command.data()[cmd.TARGET_FORCE], command=command.data(),
+        state=scan.state_log.FindLog(context).data()[:, :n], status=status,
+        torque=scan.torque_log.FindLog(context).data()[:, :n], wall_s=wall_s,
+        sim_s=context.get_time())
+
+
+def SimulateScan(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
+                 safety: SafetyConfig | None = None, end_time_s: float | None = None,
+                 scan: ScanDiagram | None = None, prepare=None) -> tuple[ScanLogs, ScanDiagram]:
+    """Simulates the closed loop until the plan is done (or ``end_time_s``).
+
+    ``prepare(scan, simulator)`` may fix inputs (e-stop, timestamps) before the run.
+    """
+    scan = scan or MakeScanDiagram(scenario, plan, impedance=impedance, safety=safety)
+    simulator = Simulator(scan.diagram)
+    if prepare is not None:
+        prepare(scan, simulator)
+    simulator.Initialize()
+    context = simulator.get_mutable_context()
+    source_context = scan.source.GetMyContextFromRoot(context)
+    phase_port = scan.source.GetOutputPort("phase")
+    # Upper bound on the duration: every phase plus generous descend and lift-off time.
+    c = plan.config
+    limit = end_time_s if end_time_s is not None else (
+        plan.approach.duration + (c.hover_distance_m + c.max_descend_m) / c.descend_speed_m_s
+        + plan.scan.duration + c.liftoff_duration_s + 5.0 + plan.home.duration)
+    start = time.perf_counter()
+    while context.get_time() < limit - 1e-9:
+        simulator.AdvanceTo(min(context.get_time() + 0.5, limit))
+        if end_time_s is None and phase_port.Eval(source_context)[0] == Phase.DONE:
+            break
+    wall = time.perf_counter() - start
+    return CollectLogs(scan, context, wall), scan
+
+
+def WriteForceLog(logs: ScanLogs, path: "str | Path") -> None:
+    """CSV ``t,phase,force_N,target_N``, one row per control tick."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["t", "phase", "force_N", "target_N"])
+        for t, p, fN, tN in zip(logs.t, logs.phase, logs.force_N, logs.target_N):
+            writer.writerow([f"{t:.4f}", PHASE_NAMES[int(p)], f"{fN:.5f}", f"{tN:.3f}"])
+
+
+@dataclasses.dataclass
+class ScanMetrics:
+    """Figures of the scan phase (against the command)."""
+
+    force_rms_N: float          # RMS of force - target
+    force_max_err_N: float      # max |force - target|
+    tangential_rms_m: float     # RMS of the probe-frame x, y position error
+    orientation_rms_deg: float  # RMS of the orientation error angle
+    scan_ticks: int
+
+
+def MeasureScan(scenario, logs: ScanLogs, *, settle_s: float = 0.0) -> ScanMetrics:
+    """Scan-phase figures (every scan tick; ``settle_s`` would exclude the first seconds)."""
+    scan = logs.phase == Phase.SCAN
+    if not np.any(scan):
+        return ScanMetrics(np.nan, np.nan, np.nan, np.nan, 0)
+    t0 = logs.t[scan][0]
+    rows = np.where(scan & (logs.t >= t0 + settle_s))[0]
+    err = logs.force_N[rows] - logs.target_N[rows]
+    robot = MakeRobotModel(scenario)
+    plant = robot.plant
+    ctx = plant.CreateDefaultContext()
+    tangential, angles = [], []
+    for k in rows:
+        plant.SetPositions(ctx, logs.state[:7, k])
+        X = plant.CalcRelativeTransform(ctx, plant.world_frame(), robot.tip_frame)
+        R_d = logs.command[cmd.R_WPD, k].reshape(3, 3)
+        e = R_d.T @ (X.translation() - logs.command[cmd.P_WPD, k])
+        tangential.append(e[:2])
+        R = R_d.T @ X.rotation().matrix()
+        angles.append(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    tangential = np.array(tangential)
+    return ScanMetrics(
+        force_rms_N=float(np.sqrt(np.mean(err**2))), force_max_err_N=float(np.max(np.abs(err))),
+        tangential_rms_m=float(np.sqrt(np.mean(np.sum(tangential**2, axis=1)))),
+        orientation_rms_deg=float(np.degrees(np.sqrt(np.mean(np.square(angles))))),
+        scan_ticks=len(rows))
