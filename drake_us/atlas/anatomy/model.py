@@ -370,10 +370,11 @@ class ArmModel:
     def SampleSkin(self, spacing_m: float = 2.0e-3, *, include_caps: bool = False):
         """Skin points p_AS (N, 3) and outward unit normals n_AS (N, 3) in A, metres.
 
-        Points lie on the analytic skin surface on rings every ``spacing_m`` of rest arc length,
-        about ``spacing_m`` apart around each ring (the outer side of a bent elbow is sparser).
-        The flat cut faces at the shoulder and beyond the wrist are left out unless
-        ``include_caps``.
+        Points lie on the analytic skin surface about ``spacing_m`` apart in the posed arm: around
+        each cross-section by equal ellipse arc length, and along the limb by equal posed arc
+        length of each surface line, so the stretched outer side and the compressed inner side of
+        a bent elbow are sampled as densely as the rest. The flat cut faces at the shoulder and
+        beyond the wrist are left out unless ``include_caps``.
         """
         if not (math.isfinite(spacing_m) and 2e-4 <= spacing_m <= 0.05):
             raise DrakeUsError(f"The skin sampling spacing must be 0.2-50 mm, got {spacing_m} m.")
@@ -381,22 +382,57 @@ class ArmModel:
         sigma = np.linspace(self.sigma_min, self.sigma_max, num_s)
         a, b = self._EllipseAB(sigma)
         perim = math.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b)))
-        points, normals = [], []
         counts = np.maximum(8, np.ceil(perim / spacing_m).astype(int))
-        for n_t in np.unique(counts):
-            sel = counts == n_t
-            sg = sigma[sel]
-            theta = np.linspace(0.0, 2.0 * np.pi, n_t, endpoint=False)
-            SG, TH = np.meshgrid(sg, theta, indexing="ij")
+        # Runs of rings with the same number of points around; each run is resampled on its own.
+        starts = np.flatnonzero(np.concatenate([[True], counts[1:] != counts[:-1]]))
+        ends = np.concatenate([starts[1:], [num_s]])
+        points, normals = [], []
+        for i0, i1 in zip(starts, ends):
+            lo = sigma[i0]
+            last = i1 == num_s
+            hi = self.sigma_max if last else sigma[i1]
+            theta = self._EqualArcAngles(int(counts[i0]), float(np.mean(self._q(sigma[i0:i1]))))
+            dense = np.linspace(lo, hi, max(2, int(math.ceil((hi - lo) / (0.25 * spacing_m))) + 1))
+            SG, TH = np.meshgrid(dense, theta, indexing="ij")
             a_, b_ = self._EllipseAB(SG)
-            points.append(self.FromTube(SG, a_ * np.sin(TH), b_ * np.cos(TH)).reshape(-1, 3))
-            normals.append(self._SkinNormals(SG, TH).reshape(-1, 3))
+            P = self.FromTube(SG, a_ * np.sin(TH), b_ * np.cos(TH))  # (D, T, 3)
+            length = np.concatenate([np.zeros((1, len(theta))),
+                                     np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=-1), axis=0)])
+            # Equal posed arc-length steps along every surface line, all lines at once: each
+            # column's cumulative length is offset by column * big so one searchsorted serves all.
+            total = length[-1]
+            per_col = np.floor(total / spacing_m - (0.0 if last else 1e-9)).astype(int) + 1
+            col = np.repeat(np.arange(len(theta)), per_col)
+            step = np.arange(len(col)) - np.repeat(np.cumsum(per_col) - per_col, per_col)
+            big = 2.0 * float(total.max()) + 1.0
+            keys = (length + np.arange(len(theta))[None, :] * big).T.ravel()
+            target = step * spacing_m + col * big
+            k = np.clip(np.searchsorted(keys, target, side="right"), 1, keys.size - 1)
+            k0 = k - 1
+            same_col = (k0 // len(dense)) == col
+            k0 = np.where(same_col, k0, col * len(dense) + len(dense) - 2)
+            k1 = k0 + 1
+            frac = np.clip((target - keys[k0]) / np.maximum(keys[k1] - keys[k0], 1e-15), 0.0, 1.0)
+            d0, d1 = k0 % len(dense), k1 % len(dense)
+            sg_all = dense[d0] + frac * (dense[d1] - dense[d0])
+            th_all = theta[col]
+            a_, b_ = self._EllipseAB(sg_all)
+            points.append(self.FromTube(sg_all, a_ * np.sin(th_all), b_ * np.cos(th_all)))
+            normals.append(self._SkinNormals(sg_all, th_all))
         if include_caps:
             for sg, sign in ((self.sigma_min, -1.0), (self.sigma_max, 1.0)):
                 pc, nc = self._CapSamples(sg, spacing_m, sign)
                 points.append(pc)
                 normals.append(nc)
         return np.concatenate(points), np.concatenate(normals)
+
+    @staticmethod
+    def _EqualArcAngles(count: int, aspect: float) -> np.ndarray:
+        """``count`` ellipse angles (from the top) equally spaced in arc length, b/a = aspect."""
+        t = np.linspace(0.0, 2.0 * np.pi, 4097)
+        speed = np.hypot(np.cos(t), aspect * np.sin(t))
+        arc = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+        return np.interp(np.arange(count) * arc[-1] / count, arc, t)
 
     def _CapSamples(self, sigma: float, spacing_m: float, sign: float):
         a, b = self._EllipseAB(np.array(sigma))

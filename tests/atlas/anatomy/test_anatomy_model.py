@@ -154,3 +154,22 @@ def test_tube_coordinates_round_trip_inside_the_limb(subject, elbow_deg):
     sigma2, u2 = model.TubeFromXY(p[:, 0], p[:, 1])
     assert np.abs(sigma2 - sigma).max() < 1e-9
     assert np.abs(u2 - u).max() < 1e-9
+
+
+@pytest.mark.parametrize("elbow_deg", [90.0, 180.0])
+def test_skin_samples_are_evenly_spaced_even_at_the_bend(elbow_deg):
+    model = ArmModel("V1", elbow_deg)
+    p, _ = model.SampleSkin(2e-3)
+    d, _ = cKDTree(p).query(p, k=2)
+    nearest = d[:, 1]
+    assert 1.0e-3 < np.median(nearest) < 2.1e-3
+    # No holes: every point of a much finer sampling has a sample within ~ one spacing.
+    fine, _ = model.SampleSkin(0.7e-3)
+    gap, _ = cKDTree(p).query(fine)
+    assert np.percentile(gap, 99.9) < 2.0e-3
+    # Density near the elbow matches the rest of the arm within 30 %.
+    lm = model.landmarks_A
+    near_elbow = np.linalg.norm(p - lm["elbow"], axis=1) < 0.06
+    mid_forearm = np.linalg.norm(p - 0.5 * (lm["elbow"] + lm["wrist"]), axis=1) < 0.06
+    ratio = np.median(nearest[near_elbow]) / np.median(nearest[mid_forearm])
+    assert 0.7 < ratio < 1.3
