@@ -118,3 +118,18 @@ def test_point_labels_agree_with_volume(posed):
     assert np.mean(got == want) > 0.999
     with pytest.raises(DrakeUsError):
         model.LabelsAt(np.full((3, 3), np.nan))
+
+
+def test_rasterising_is_memory_lean():
+    # The V1 atlas volume (straight arm, 0.5 mm) needs little more than the output array itself.
+    import tracemalloc
+
+    model = ArmModel("V1", 180.0)
+    tracemalloc.start()
+    try:
+        labels, _ = model.Rasterize(0.5e-3)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < labels.nbytes + 400e6
+    assert peak < 2 * 2**30
