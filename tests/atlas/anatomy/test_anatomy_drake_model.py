@@ -79,3 +79,38 @@ def test_visual_meshes_have_outward_vertex_normals(tmp_path):
         face_n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
         agree = np.einsum("ij,ij->i", face_n, N[F].mean(axis=1)) > 0
         assert agree.mean() > 0.999
+
+
+def test_probe_sized_indentation_gives_soft_tissue_forces(tmp_path):
+    # A 10 x 40 mm rigid probe face pressed 4 mm into the forearm: a few newtons, as in scanning.
+    from pydrake.geometry import Box
+    from pydrake.math import RotationMatrix
+
+    model = ArmModel("V1", 140.0)
+    sdf = model.WriteDrakeModel(tmp_path)
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
+    plant.set_contact_model(ContactModel.kHydroelastic)
+    (patient,) = Parser(plant).AddModels(str(sdf))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("__model__", patient))
+    probe = plant.AddRigidBody("probe", plant.AddModelInstance("probe"),
+                               SpatialInertia.SolidBoxWithMass(0.2, 0.01, 0.04, 0.02))
+    props = ProximityProperties()
+    AddRigidHydroelasticProperties(0.005, props)
+    plant.RegisterCollisionGeometry(probe, RigidTransform(), Box(0.01, 0.04, 0.02), "probe", props)
+    plant.Finalize()
+    diagram = builder.Build()
+    plant_context = plant.GetMyContextFromRoot(diagram.CreateDefaultContext())
+    sigma = model.l_u + 0.5 * model.l_f
+    _, b = model.CrossSection(np.array([sigma]))
+    top = model.FromTube(np.array([sigma]), [0.0], [b[0]])[0]
+    axis = model.landmarks_A["wrist"] - model.landmarks_A["elbow"]
+    R = RotationMatrix.MakeZRotation(np.arctan2(axis[1], axis[0]) - np.pi / 2)
+    forces = []
+    for depth in (2e-3, 4e-3):
+        plant.SetFreeBodyPose(plant_context, probe, RigidTransform(R, top + [0.0, 0.0, 0.01 - depth]))
+        results = plant.get_contact_results_output_port().Eval(plant_context)
+        assert results.num_hydroelastic_contacts() == 1
+        forces.append(abs(results.hydroelastic_contact_info(0).F_Ac_W().translational()[2]))
+    assert 1.0 < forces[1] < 15.0
+    assert forces[1] > 1.5 * forces[0]
