@@ -131,6 +131,14 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
         F_T = _SurfaceAxes(t_pts, joints_T[prox], joints_T[dist])
         c_S = 0.5 * (joints_S[prox] + joints_S[dist])
         c_T = 0.5 * (joints_T[prox] + joints_T[dist])
+        if config.centre_across_from_surface:
+            # Detected joints are off by about a centimetre; across the segment the surface
+            # fixes the position better: overlay the one-sided segments' centroids across the
+            # axis, keep the landmarks' overlay along it.
+            m_S, m_T = s_pts.mean(axis=0), t_pts.mean(axis=0)
+            a_S, a_T = F_S[:, 0], F_T[:, 0]
+            c_S = m_S + ((c_S - m_S) @ a_S) * a_S
+            c_T = m_T + ((c_T - m_T) @ a_T) * a_T
         if config.scale_by_bounding_box:
             s = _Extents(t_pts, F_T, config.extent_percentile) / _Extents(
                 s_pts, F_S, config.extent_percentile)

@@ -57,6 +57,9 @@ class AlignmentConfig:
     # Bounding-box extents are taken between these percentiles of the projected points (robust to
     # noise and stray points); 0/100 would be the plain bounding box.
     extent_percentile: float = 1.0
+    # Place each segment across its axis by overlaying the centroids of the (one-sided) source and
+    # target segment surfaces, and along it by the landmarks; False = landmarks only (the paper).
+    centre_across_from_surface: bool = True
     # Clamp of each per-axis scale factor (a factor outside it means bad joints or a bad cloud).
     min_scale: float = 0.6
     max_scale: float = 1.6

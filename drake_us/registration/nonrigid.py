@@ -166,6 +166,8 @@ class _Problem:
         self.data_idx = np.nonzero(data_mask)[0]
         self.Bd = self.B[self.data_idx]
         self.Cd = self.C[self.data_idx]
+        self.BdT = self.Bd.T.tocsr()
+        self.GT = self.G.T.tocsr()
         self.Na = max(len(self.data_idx), 1)
         self.a1 = config.alpha_reg
         self.a2 = config.alpha_rot
@@ -190,12 +192,19 @@ class _Problem:
     def Correspond(self, X):
         Vd = self.DeformData(X)
         d, j = self.tree.query(Vd)
-        return Vd, d / 1.0, j
+        return Vd, d, j
 
-    def Mask(self, X, nu):
-        """Pruning of the data points at X (fixed during a line search)."""
+    def Query(self, X):
+        """Deformed data points and their nearest target points, or None if not finite."""
         Vd = self.DeformData(X)
+        if not np.all(np.isfinite(Vd)):
+            return None
         d, j = self.tree.query(Vd)
+        return Vd, d, j
+
+    def MaskFrom(self, X, q, nu):
+        """Pruning of the data points at X (kept fixed during a line search)."""
+        _, d, j = q
         lim = min(self.cfg.prune_factor * nu, self.cfg.prune_max_m / self.s)
         keep = d <= lim
         ang = self.cfg.prune_normal_angle_deg
@@ -205,25 +214,31 @@ class _Problem:
             keep &= cos >= np.cos(np.deg2rad(ang))
         return keep.astype(float)
 
+    def Mask(self, X, nu):
+        q = self.Query(X)
+        return np.zeros(len(self.data_idx)) if q is None else self.MaskFrom(X, q, nu)
+
     def Energy(self, X, nu, mask, with_grad=False):
-        Vd = self.DeformData(X)
-        d, j = self.tree.query(Vd)
-        if not np.all(np.isfinite(Vd)):
+        q = self.Query(X)
+        if q is None:
             return np.inf, None, None
-        U = self.target[j]
-        ex = np.exp(-(d * d) / (2 * nu * nu)) * mask
-        e_ali = np.sum(mask * 2 * nu * nu * (1 - np.exp(-(d * d) / (2 * nu * nu)))) / self.Na
+        return self.EnergyFrom(X, q, nu, mask, with_grad)
+
+    def EnergyFrom(self, X, q, nu, mask, with_grad=False):
+        Vd, d, j = q
+        w = np.exp(-(d * d) / (2 * nu * nu))
+        e_ali = np.sum(mask * 2 * nu * nu * (1 - w)) / self.Na
         Rg = self.G @ X + self.Dreg
         e_reg = self.a1 * np.sum(Rg * Rg) / self.nE
         A = X.reshape(self.n, 4, 3)[:, :3, :]  # A^T blocks
-        P = _ProjectSO3(A)
-        DA = A - P
+        DA = A - _ProjectSO3(A)
         e_rot = self.a2 * np.sum(DA * DA) / self.n
         E = e_ali + e_reg + e_rot
         if not with_grad:
             return E, None, None
-        g = (2.0 / self.Na) * (self.Bd.T @ (ex[:, None] * (Vd - U)))
-        g += (2.0 * self.a1 / self.nE) * (self.G.T @ Rg)
+        ex = w * mask
+        g = (2.0 / self.Na) * (self.BdT @ (ex[:, None] * (Vd - self.target[j])))
+        g += (2.0 * self.a1 / self.nE) * (self.GT @ Rg)
         gr = np.zeros((self.n, 4, 3))
         gr[:, :3, :] = (2.0 * self.a2 / self.n) * DA
         g += gr.reshape(4 * self.n, 3)
@@ -275,8 +290,9 @@ def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
         if nu <= nu_min * (1 + 1e-9) or rounds == cfg.max_rounds:
             last_round = True
         S, Y = [], []
-        mask = prob.Mask(X, nu)
-        E, g, ex = prob.Energy(X, nu, mask, with_grad=True)
+        q = prob.Query(X)
+        mask = prob.MaskFrom(X, q, nu)
+        E, g, ex = prob.EnergyFrom(X, q, nu, mask, with_grad=True)
         converged_round = False
         # As Fast_RNRR, the Gauss-Newton matrix is factorised once per round (per nu), with the
         # Welsch weights of the round's start; L-BFGS corrects it as the weights drift.
@@ -305,18 +321,21 @@ def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
             accepted = False
             for _ in range(cfg.max_line_search):
                 Xn = X + step * p
-                En, _, _ = prob.Energy(Xn, nu, mask)
-                if np.isfinite(En) and En <= E + cfg.armijo_c * step * gp:
-                    accepted = True
-                    break
+                qn = prob.Query(Xn)  # None (rejected) when the trial point is not finite
+                if qn is not None:
+                    En, _, _ = prob.EnergyFrom(Xn, qn, nu, mask)
+                    if np.isfinite(En) and En <= E + cfg.armijo_c * step * gp:
+                        accepted = True
+                        break
                 step *= 0.5
             if not accepted:
                 # No decrease along the quasi-Newton direction: a (local) minimum of this round.
                 converged_round = True
                 break
             move = np.abs(prob.Bd @ (Xn - X)).max() * scale
-            mask = prob.Mask(Xn, nu)
-            En, gn, exn = prob.Energy(Xn, nu, mask, with_grad=True)
+            # Correspondences and pruning re-estimated at the accepted point (same query).
+            mask = prob.MaskFrom(Xn, qn, nu)
+            En, gn, exn = prob.EnergyFrom(Xn, qn, nu, mask, with_grad=True)
             if not np.isfinite(En) or not np.all(np.isfinite(gn)):
                 failed = True
                 message = "the energy became non-finite"

@@ -1,0 +1,125 @@
+"""Registration benchmark (issue 5): 18 volunteer cases, ours vs rigid-only vs non-rigid CPD.
+
+For V1..V6 at 120, 140, 160 deg (drake_us.registration.evaluation: target = the camera-facing
+half of the skin, 20 000 points, 1 mm noise, joints off by 1 cm; truth = the volunteer's own
+trajectory) it prints, per case, the cross-track error (mean / max, mm) and wall time (s) of
+
+* ``ours``: RegisterArm (per-segment initial alignment + robust non-rigid registration);
+* ``init``: our initial alignment alone (per-segment maps and elbow fillet, no non-rigid step);
+* ``rigid``: one rigid transform for the whole arm (upper-arm landmark/PCA overlay, then rigid
+  point-to-plane ICP on the whole one-sided source);
+* ``cpd``: non-rigid CPD (pycpd's DeformableRegistration, Myronenko & Song 2010) replacing our
+  non-rigid step after the same initial alignment; pycpd is a benchmark-only package.
+
+The last line is one JSON object with every figure. Timings are wall clock on a shared machine.
+
+    .venv/bin/python benchmarks/registration.py [--subjects V1,V2] [--angles 140] [--no-cpd]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from drake_us.registration.alignment import AlignSegments, ApplyAlignment, _RigidIcp
+from drake_us.registration.config import RegistrationConfig
+from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
+from drake_us.registration.probe_poses import SnapToSurface
+from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
+
+SUBJECTS = ("V1", "V2", "V3", "V4", "V5", "V6")
+
+
+def RigidOnly(source, target, path, config):
+    """One rigid transform for the whole arm; returns the path snapped on the target."""
+    pS, nS, jS = PrepareSource(source, config)
+    pT, nT, jT = PrepareTarget(target, config)
+    cfg = RegistrationConfig().alignment
+    cfg.scale_by_bounding_box = False
+    cfg.icp_iterations = 0
+    M = AlignSegments(pS, jS, pT, jT, cfg, n_T=nT)["upperarm"].M
+    x = pS @ M[:3, :3].T + M[:3, 3]
+    R, t = _RigidIcp(x, pT, nT, cKDTree(pT), 30, 0.03)
+    q = (path @ M[:3, :3].T + M[:3, 3]) @ R.T + t
+    return SnapToSurface(q, pT, jT, config.probe.snap_neighbours)[0]
+
+
+def Cpd(source, target, path, config, *, n_src=1500, n_tgt=2500, beta_m=0.03, alpha=2.0):
+    """pycpd non-rigid CPD after our initial alignment; returns the snapped path."""
+    from pycpd import DeformableRegistration
+
+    rng = np.random.default_rng(0)
+    pS, nS, jS = PrepareSource(source, config)
+    pT, nT, jT = PrepareTarget(target, config)
+    al = AlignSegments(pS, jS, pT, jT, config.alignment, n_T=nT)
+    kw = dict(blend_m=config.alignment.elbow_blend_m,
+              bend_radius_m=config.alignment.elbow_bend_radius_m)
+    v, _ = ApplyAlignment(pS, jS, al, **kw)
+    q0, _ = ApplyAlignment(path, jS, al, **kw)
+    Y = v[rng.permutation(len(v))[:n_src]]
+    X = pT[rng.permutation(len(pT))[:n_tgt]]
+    unit = 0.01  # pycpd's kernel width and weights are in data units: work in centimetres
+    reg = DeformableRegistration(X=X / unit, Y=Y / unit, alpha=alpha, beta=beta_m / unit, w=0.1,
+                                 max_iterations=80, tolerance=1e-5)
+    reg.register()
+    d2 = ((q0[:, None, :] - Y[None]) ** 2).sum(axis=2) / unit ** 2
+    G = np.exp(-d2 / (2 * (beta_m / unit) ** 2))
+    q = q0 + (G @ reg.W) * unit
+    return SnapToSurface(q, pT, jT, config.probe.snap_neighbours)[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", default=",".join(SUBJECTS))
+    ap.add_argument("--angles", default="120,140,160")
+    ap.add_argument("--no-cpd", action="store_true")
+    args = ap.parse_args()
+    config = RegistrationConfig()
+    source, path, _ = AtlasSource()
+    rows = []
+    print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'init':>11} | {'rigid':>11} | "
+          f"{'cpd':>11} {'s':>5} | nodes conv")
+    for s in args.subjects.split(","):
+        for a in (float(x) for x in args.angles.split(",")):
+            case = MakeCase(s, a, seed=10 * SUBJECTS.index(s) + int(a))
+            t0 = time.perf_counter()
+            r = RegisterArm(source, case.target, path, config)
+            t_ours = time.perf_counter() - t0
+            e = CrossTrack(r.path_T, case.truth) * 1e3
+            e_init = CrossTrack(r.initial_path_T, case.truth) * 1e3
+            e_rigid = CrossTrack(RigidOnly(source, case.target, path, config), case.truth) * 1e3
+            row = dict(case=f"{s}@{a:.0f}", target_points=len(case.target.points),
+                       ours_mean_mm=e.mean(), ours_max_mm=e.max(), ours_s=t_ours,
+                       init_mean_mm=e_init.mean(), init_max_mm=e_init.max(),
+                       rigid_mean_mm=e_rigid.mean(), rigid_max_mm=e_rigid.max(),
+                       converged=bool(r.converged), nodes=int(len(r.nonrigid.graph.nodes)),
+                       iterations=int(r.nonrigid.iterations))
+            if not args.no_cpd:
+                t0 = time.perf_counter()
+                e_cpd = CrossTrack(Cpd(source, case.target, path, config), case.truth) * 1e3
+                row.update(cpd_mean_mm=e_cpd.mean(), cpd_max_mm=e_cpd.max(),
+                           cpd_s=time.perf_counter() - t0)
+            rows.append(row)
+            cpd = (f"{row['cpd_mean_mm']:5.2f}/{row['cpd_max_mm']:5.2f} {row['cpd_s']:5.1f}"
+                   if "cpd_s" in row else f"{'-':>11} {'-':>5}")
+            print(f"{row['case']:>9} | {e.mean():7.2f}/{e.max():7.2f}  {t_ours:5.2f} | "
+                  f"{e_init.mean():5.2f}/{e_init.max():5.2f} | "
+                  f"{e_rigid.mean():5.2f}/{e_rigid.max():5.2f} | {cpd} | "
+                  f"{row['nodes']:5d} {row['converged']}", flush=True)
+    ok = [r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0 for r in rows]
+    summary = dict(
+        benchmark="registration", cases=len(rows), cases_passing=int(sum(ok)),
+        worst_mean_mm=max(r["ours_mean_mm"] for r in rows),
+        worst_max_mm=max(r["ours_max_mm"] for r in rows),
+        median_wall_s=float(np.median([r["ours_s"] for r in rows])),
+        max_wall_s=max(r["ours_s"] for r in rows),
+        rows=[{k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
