@@ -83,12 +83,12 @@ class ArmExtractionConfig:
     # How far the forearm path continues past the elbow (and the upper arm's starts before it), m.
     elbow_extension_m: float = 0.03
     # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
-    # past the joint centre (the patient model's forearm ends 20 mm past it; the hand follows).
-    wrist_extension_m: float = 0.02
+    # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees its end face).
+    wrist_extension_m: float = 0.03
     # Robust mode: move a feature edge out to the largest depth jump within this many pixels.
-    edge_refine_px: int = 16
+    edge_refine_px: int = 48
     # Robust mode: a sample this close to the table plane is table, metres.
-    table_height_floor_m: float = 0.006
+    table_height_floor_m: float = 0.003
     # Robust mode: RANSAC inlier distance of the table plane fit, metres.
     plane_distance_m: float = 0.004
     # Robust mode: RANSAC hypotheses (three random pixels each); 100 find a plane holding a
@@ -108,13 +108,15 @@ class ArmExtractionConfig:
 class SegmentSearch:
     """What the search found on one segment.
 
-    seeds_px: (n, 2) seed pixels (u, v) in search order; normal_px: (2,) unit normal of the path
+    seeds_px: (n, 2) seed pixels (u, v) in search order; t_px: (n,) their position along the path
+    from the segment's first joint, pixels (negative before it); normal_px: (2,) unit normal of the path
     (side 0 runs along +normal, side 1 along -normal); half_width_px: (n, 2) seed->edge distance
     per side after both rules, pixels; edge_found: (n, 2) whether the feature (not the growth
     rule, image border or step limit) ended the line; kept: (n,) seeds used for the mask.
     """
 
     seeds_px: np.ndarray
+    t_px: np.ndarray
     normal_px: np.ndarray
     half_width_px: np.ndarray
     edge_found: np.ndarray
@@ -248,7 +250,10 @@ def _EdgeDistances(vals, inside, *, k, step_mm, rise_stops, floor_mm, refine_px=
     f[..., k:] = sq[..., k:] - sq[..., :-k]
     with np.errstate(invalid="ignore"):
         drop = (f > T[..., None]) & valid
-        rise = (-f > T[..., None]) & valid if rise_stops else np.zeros_like(valid)
+        # A rise must be a wall (2 Delta): under a tilted camera the seed lies off the crest and
+        # the walk first climbs the arm itself.
+        T_rise = 4.0 * start * step_mm + 4.0 * step_mm * step_mm
+        rise = (-f > T_rise[..., None]) & valid if rise_stops else np.zeros_like(valid)
         floor = (filled > floor_mm) & valid if floor_mm is not None else np.zeros_like(valid)
     hit = drop | rise | floor
     hit[..., 0] = False
@@ -260,17 +265,25 @@ def _EdgeDistances(vals, inside, *, k, step_mm, rise_stops, floor_mm, refine_px=
     found = any_hit & (e_hit <= e_border)
     if refine_px > 0:
         # The feature fires on a steep flank before the silhouette (the more so under a tilted
-        # camera); a drop edge moves out to the largest increase of I within refine_px, up to the
-        # first sample on the table or the first rise (the jump off the arm lies in between).
+        # camera). A drop edge moves out, within refine_px and no further than the first sample
+        # on the table or the first rise, to the largest increase of I when that is a jump of at
+        # least 2 Delta (a silhouette; noisy steps on a steep flank reach Delta), else to the
+        # first table sample (a flank running down to the table without a jump) or the first
+        # rise (a flank running into a box).
         j = np.clip(e[..., None] + np.arange(refine_px + 1), 1, M - 1)
         step = (np.take_along_axis(filled, j, -1) - np.take_along_axis(filled, j - 1, -1))
         stop = np.take_along_axis(rise | floor | border, j, -1)
         before_stop = np.cumsum(stop, -1) - stop == 0
         ok = np.take_along_axis(valid & inside, j, -1) & before_stop
         step = np.where(ok, step, -np.inf)
-        best = np.take_along_axis(j, np.argmax(step, -1)[..., None], -1)[..., 0]
+        k_best = np.argmax(step, -1)[..., None]
+        best = np.take_along_axis(j, k_best, -1)[..., 0]
+        jump = np.take_along_axis(step, k_best, -1)[..., 0] >= 2.0 * step_mm
+        at_stop = stop & before_stop
+        first_stop = np.take_along_axis(j, np.argmax(at_stop, -1)[..., None], -1)[..., 0]
+        moved = np.where(jump, best, np.where(at_stop.any(-1), first_stop, e))
         at_e = np.take_along_axis(drop & ~floor & ~rise, np.clip(e, 0, M - 1)[..., None], -1)[..., 0]
-        e = np.where(found & at_e & (e < M), np.maximum(e, best), e)
+        e = np.where(found & at_e & (e < M), np.maximum(e, moved), e)
     # An edge right after invalid samples: the true edge lies somewhere in that run.
     last_valid = np.take_along_axis(idx, np.clip(e - 1, 0, M - 1)[..., None], -1)[..., 0]
     dist = np.where(found & (last_valid < e - 1), 0.5 * (last_valid + e), e - 0.5)
@@ -327,16 +340,22 @@ def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, a
     half = np.where(np.isfinite(half), half, 0.0)
     if floor_mm is not None:
         seed_vals = vals[:, 0, 0]
-        half[~(seed_vals < floor_mm)] = 0.0  # a seed on the table (or invalid) spans nothing
-    # Extension seeds count only while they stay on the arm: within the arm's half width there.
+        half[seed_vals >= floor_mm] = 0.0  # a seed on the table spans nothing (NaN: kept)
+    # Extension seeds (past the segment's joints) count only while they stay on the arm: in
+    # robust mode where the seed itself is above the table (checked above), in paper mode within
+    # the arm's half width of the joint (beyond it a seed may lie on the table).
     kept = np.ones(len(t_all), bool)
-    for sel, ref in ((slice(n_main, n_main + n_after), slice(max(0, n_main - 5), n_main)),
-                     (slice(n_main + n_after, None), slice(0, min(5, n_main)))):
-        ts = np.abs(t_all[sel] - (length if sel.start == n_main else 0.0))
-        w = np.nanmean(half[ref]) if half[ref].size else 0.0
-        kept[sel] = ts < 0.95 * w
-    return SegmentSearch(seeds_px=seeds, normal_px=normal, half_width_px=half, edge_found=found,
-                         kept=kept)
+    if floor_mm is None:
+        for sel, ref, beyond in (
+                (slice(n_main, n_main + n_after), slice(max(0, n_main - 5), n_main),
+                 t_all[n_main:n_main + n_after] - length),
+                (slice(n_main + n_after, None), slice(0, min(5, n_main)),
+                 -t_all[n_main + n_after:])):
+            w = float(np.mean(half[ref])) if half[ref].size else 0.0
+            kept[sel] = beyond < 0.95 * w
+    kept &= half.sum(1) > 0
+    return SegmentSearch(seeds_px=seeds, t_px=t_all, normal_px=normal, half_width_px=half,
+                         edge_found=found, kept=kept)
 
 
 def _Polygon(search: SegmentSearch, shape) -> np.ndarray:
@@ -349,12 +368,14 @@ def _Polygon(search: SegmentSearch, shape) -> np.ndarray:
     kept = np.flatnonzero(search.kept)
     if len(kept) < 2:
         return mask.astype(bool)
-    order = kept[np.argsort(((s[kept] - s[0]) @ (s[-1] - s[0] if len(s) > 1 else n)))]
-    # Quads between consecutive seeds, drawn at once (robust to any width profile).
-    a, b = order[:-1], order[1:]
-    quads = np.stack([left[a], left[b], right[b], right[a]], axis=1)
+    order = kept[np.argsort(search.t_px[kept])]
+    quads = np.stack([left[order[:-1]], left[order[1:]], right[order[1:]], right[order[:-1]]], 1)
     quads = np.rint(quads * scale).astype(np.int32)
-    cv2.fillPoly(mask, list(quads), 1, lineType=cv2.LINE_8, shift=4)
+    # One convex quad per pair of neighbouring seeds (a loop over seeds, not pixels): a single
+    # fillPoly of all quads would cancel the pixels on edges that two quads share.
+    gap = np.abs(np.diff(search.t_px[order])) <= 1.5 * np.median(np.abs(np.diff(search.t_px)))
+    for quad in quads[gap]:
+        cv2.fillConvexPoly(mask, quad, 1, lineType=cv2.LINE_8, shift=4)
     return mask.astype(bool)
 
 
