@@ -2,7 +2,7 @@
 
 Later stages (perception, registration, centering) plug in here. The diagram exports inputs
 ``estop`` (1,), ``lateral_correction`` (2,), ``state_timestamp`` / ``image_timestamp`` (1,) for
-the supervisor's watchdogs, and logs (every control tick) the command, the measured state, the
+the supervisor's watchdogs, outputs ``phase`` (1,) and ``supervisor_status`` (4,), and logs (every control tick) the command, the measured state, the
 supervisor's status, the phase and the beam-axis contact force.
 """
 
@@ -89,6 +89,13 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     builder.ExportInput(supervisor.GetInputPort("state_timestamp"), "state_timestamp")
     builder.ExportInput(supervisor.GetInputPort("image_timestamp"), "image_timestamp")
     builder.ExportInput(source.GetInputPort("lateral_correction"), "lateral_correction")
+    # Station inputs the loop does not drive stay reachable under their own names.
+    for i in range(station.num_input_ports()):
+        port = station.get_input_port(i)
+        if port.get_name() != "iiwa.torque":
+            builder.ExportInput(port, port.get_name())
+    builder.ExportOutput(source.GetOutputPort("phase"), "phase")
+    builder.ExportOutput(supervisor.GetOutputPort("status"), "supervisor_status")
     period = impedance.period_s
     logs = dict(
         command_log=LogVectorOutput(source.GetOutputPort("command"), builder, period),

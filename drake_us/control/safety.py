@@ -40,7 +40,7 @@ class Reason(enum.IntEnum):
 REASON_TEXT = {
     Reason.NONE: "none",
     Reason.ESTOP: "e-stop pressed",
-    Reason.FORCE_LIMIT: "contact force above the limit",
+    Reason.FORCE_LIMIT: "contact force above (or about to pass) the limit",
     Reason.STALE_STATE: "robot state not updated within the deadline",
     Reason.STALE_COMMAND: "controller command not updated within the deadline",
     Reason.STALE_IMAGE: "camera/ultrasound image not updated within the deadline",
@@ -58,6 +58,12 @@ class SafetyConfig:
 
     # Largest allowed pressing force along the beam, N; above it the probe retracts.
     force_limit_N: float = 15.0
+    # The retract also starts when the force, extrapolated this far ahead at its current rate
+    # of rise, would pass the limit (s): a retract takes a few ms to get going, a fast-rising
+    # force (the patient moving into the probe) would overshoot the limit meanwhile.
+    force_lookahead_s: float = 0.02
+    # Time constant of the force-rate filter, s.
+    force_rate_filter_s: float = 0.005
     # Largest allowed probe-tip speed, m/s.
     speed_limit_m_s: float = 0.12
     # Workspace box of the probe tip in W (around the patient and above the table), m.
@@ -71,9 +77,10 @@ class SafetyConfig:
     state_deadline_s: float = 0.02
     command_deadline_s: float = 0.02
     image_deadline_s: float = 0.5
-    # Retract distance along the beam axis, m, and its duration, s.
+    # Retract distance along the beam axis, m, and its duration, s (minimum-jerk profile; fast,
+    # since moving away from the patient is the safe direction).
     retract_distance_m: float = 0.03
-    retract_duration_s: float = 0.1
+    retract_duration_s: float = 0.06
     # Hold/retract joint-space gains (computed torque, per unit inertia): stiffness 1/s^2 and
     # damping 1/s. Overdamped so that a stop is fast and does not oscillate.
     hold_stiffness_1_s2: float = 4000.0
@@ -95,13 +102,15 @@ def ValidateSafetyConfig(config: SafetyConfig) -> None:
 
 
 def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndarray,
+                force_rate_N_s: float = 0.0,
                 speed_m_s: float, q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                 tau_command: np.ndarray, estop: bool, state_stamp: float | None,
                 command_stamp: float | None, image_stamp: float | None) -> Reason:
     """The most urgent violated limit (NONE if all is well); order = priority."""
     if estop:
         return Reason.ESTOP
-    if force_N > config.force_limit_N:
+    if force_N > config.force_limit_N or (
+            force_N + config.force_lookahead_s * max(force_rate_N_s, 0.0) > config.force_limit_N):
         return Reason.FORCE_LIMIT
     if state_stamp is not None and t - state_stamp > config.state_deadline_s:
         return Reason.STALE_STATE

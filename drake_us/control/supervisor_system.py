@@ -25,7 +25,8 @@ _T_TRIGGER = 9
 _Q_LATCH = slice(10, 17)
 _DQ_RETRACT = slice(17, 24)
 _FORCE = 24
-_SIZE = 25
+_FORCE_RATE = 25
+_SIZE = 26
 
 
 class SafetySupervisor(LeafSystem):
@@ -109,8 +110,12 @@ class SafetySupervisor(LeafSystem):
         tau_cmd = self._command_port.Eval(context)
         estop = self._estop_port.HasValue(context) and self._estop_port.Eval(context)[0] > 0.5
         mode = Mode(int(x[_MODE]))
+        if t > 0.0:
+            alpha = min(c.period_s / c.force_rate_filter_s, 1.0)
+            rate = (force - x[_FORCE]) / c.period_s
+            x[_FORCE_RATE] += alpha * (rate - x[_FORCE_RATE])
         reason = CheckLimits(
-            c, t=t, force_N=force, p_WP=X_WP.translation(), speed_m_s=float(np.linalg.norm(J[3:] @ v)),
+            c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP.translation(), speed_m_s=float(np.linalg.norm(J[3:] @ v)),
             q=q, q_lower=self._robot.position_lower, q_upper=self._robot.position_upper,
             tau_command=tau_cmd, estop=estop,
             state_stamp=self._Optional(self._state_stamp_port, context),
