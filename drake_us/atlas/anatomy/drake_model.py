@@ -45,12 +45,14 @@ def _PrismTets(v: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 4)
 
 
-def TetMesh(model, sigma_lo: float, sigma_hi: float, *, step_m: float = 6e-3, num_theta: int = 48,
-            layers: tuple[float, ...] = (0.45, 0.8, 1.0)):
+def TetMesh(model, sigma_lo: float, sigma_hi: float, *, step_m: float = 8e-3, num_theta: int = 40,
+            layers: tuple[float, ...] = (0.5, 1.0)):
     """Tetrahedral mesh of the limb between two rest arc lengths.
 
     Returns vertices (V, 3) in A, metres, and positively oriented tets (T, 4) int.
-    ``layers`` are the fractions of the skin ellipse at which rings of vertices lie.
+    ``layers`` are the fractions of the skin ellipse at which rings of vertices lie. The defaults
+    (~14k tets per segment) keep parsing and context creation near a second: Drake's cost grows
+    with the tet count, and the pressure field (proportional to depth) barely needs more layers.
     """
     num_s = max(2, int(math.ceil((sigma_hi - sigma_lo) / step_m)) + 1)
     sigma = np.linspace(sigma_lo, sigma_hi, num_s)
