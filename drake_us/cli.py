@@ -19,6 +19,7 @@ _COMMAND_MODULES = (
     "drake_us.atlas.commands",
     "drake_us.perception.commands",
     "drake_us.registration.commands",
+    "drake_us.control.commands",
 )
 
 

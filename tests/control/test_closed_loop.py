@@ -69,7 +69,6 @@ def _TipPositions(scenario, logs):
 def test_smoke_short_scan_holds_target_force():
     scenario = _Scenario()
     plan = _ShortPlan(scenario)
-    t_scan_end = None
     logs, _ = SimulateScan(scenario, plan, end_time_s=7.0)
     scan = logs.phase == Phase.SCAN
     assert scan.sum() > 500, "the scan phase was not reached"
@@ -78,7 +77,6 @@ def test_smoke_short_scan_holds_target_force():
     assert metrics.tangential_rms_m <= 1e-3 and metrics.orientation_rms_deg <= 1.0
     assert np.all(logs.status[0] == Mode.NOMINAL)
     assert np.all(np.isfinite(logs.torque))
-    del t_scan_end
 
 
 class _Clock(LeafSystem):
@@ -182,3 +180,17 @@ def test_hardware_scan_sends_driver_commands_on_lcm():
         assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= robot.effort_limit + 1e-9)
     # Torque-only mode: the driver is commanded torques, not positions.
     assert any(np.abs(m.joint_torque).max() > 0.0 for m in received[5:])
+
+
+@pytest.mark.slow
+def test_full_path_on_the_arm_meets_acceptance():
+    scenario = _Scenario()
+    X_WA = scenario.patient.X_WA.GetDeterministicValue()
+    plan = PlanScan(scenario, PlaceholderArmTopPath(X_WA), ScanConfig(), force_limit_N=15.0)
+    logs, _ = SimulateScan(scenario, plan)
+    assert logs.phase[-1] == Phase.DONE
+    metrics = MeasureScan(scenario, logs)
+    assert metrics.scan_ticks > 0.9 * plan.scan.duration / 0.001
+    assert metrics.force_rms_N <= 0.5 and metrics.force_max_err_N <= 2.0
+    assert metrics.tangential_rms_m <= 1e-3 and metrics.orientation_rms_deg <= 1.0
+    assert np.all(logs.status[0] == Mode.NOMINAL)

@@ -1,0 +1,94 @@
+"""``drake-us scan``: plan and run a force-controlled scan along a probe-pose path (simulated)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drake_us.errors import DrakeUsError
+from drake_us.paths import DEFAULT_SCENARIO_FILE
+
+_log = logging.getLogger(__name__)
+
+
+def Register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "scan",
+        help="plan (IK, toppra) and simulate a force-controlled scan along a probe-pose path",
+        description="Plan a scan along a probe-pose path (CSV rows x,y,z,qw,qx,qy,qz of X_BP, "
+        "metres; default: a line along the top of the placeholder arm) and run it in simulation "
+        "with the hybrid impedance controller and the safety supervisor. Every check (NaN "
+        "poses, unreachable poses, a target force above the limit) runs before anything moves.",
+    )
+    parser.add_argument("--scenario-file", default=str(DEFAULT_SCENARIO_FILE),
+                        help="scenario YAML file (default: %(default)s)")
+    parser.add_argument("--scenario-name", default="SimScan",
+                        help="torque-mode variant to run (default: SimScan)")
+    parser.add_argument("--path", type=Path, default=None,
+                        help="probe-pose path CSV (N rows x,y,z,qw,qx,qy,qz; a header is allowed)")
+    parser.add_argument("--target-force", type=float, default=5.0,
+                        help="contact force to hold along the beam, N (default: %(default)s)")
+    parser.add_argument("--scan-speed", type=float, default=0.010,
+                        help="probe speed along the path, m/s (default: %(default)s)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for force_log.csv and summary.json")
+    parser.set_defaults(func=_RunScan)
+
+
+def _ReadPath(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise DrakeUsError(f"probe-pose path file not found: {path}")
+    try:
+        rows = np.genfromtxt(path, delimiter=",", dtype=float, invalid_raise=True)
+    except ValueError as e:
+        raise DrakeUsError(f"probe-pose path file {path} is not a numeric CSV: {e}") from None
+    rows = np.atleast_2d(rows)
+    if rows.size and np.all(np.isnan(rows[0])):
+        rows = rows[1:]       # header line
+    return rows
+
+
+def _RunScan(args: argparse.Namespace) -> int:
+    for name in ("target_force", "scan_speed"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
+    from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
+    from drake_us.control.safety import SafetyConfig
+    from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray
+    from drake_us.planning.scan_plan import PlanScan, ScanConfig
+    from drake_us.planning.timing import TimingConfig
+    from drake_us.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
+    if scenario.hardware:
+        raise DrakeUsError(
+            f"scenario '{args.scenario_name}' drives the real robot; `drake-us scan` simulates")
+    if args.path is not None:
+        poses = PosesFromArray(_ReadPath(args.path))
+    else:
+        poses = PlaceholderArmTopPath(scenario.patient.X_WA.GetDeterministicValue())
+    safety = SafetyConfig()
+    config = ScanConfig(target_force_N=args.target_force,
+                        timing=TimingConfig(scan_speed_m_s=args.scan_speed))
+    plan = PlanScan(scenario, poses, config, force_limit_N=safety.force_limit_N)
+    logs, _ = SimulateScan(scenario, plan, safety=safety)
+    metrics = MeasureScan(scenario, logs)
+    summary = {
+        "sim_s": round(logs.sim_s, 3), "wall_s": round(logs.wall_s, 2),
+        "scan_s": round(plan.scan.duration, 2), "force_rms_N": round(metrics.force_rms_N, 4),
+        "force_max_err_N": round(metrics.force_max_err_N, 4),
+        "tangential_rms_mm": round(metrics.tangential_rms_m * 1e3, 4),
+        "orientation_rms_deg": round(metrics.orientation_rms_deg, 4),
+        "interventions": int(np.count_nonzero(np.diff(logs.status[0]) != 0)),
+    }
+    if args.out is not None:
+        WriteForceLog(logs, args.out / "force_log.csv")
+        (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(json.dumps(summary))
+    return 0
