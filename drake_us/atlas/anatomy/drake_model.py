@@ -10,6 +10,7 @@ at a bent elbow, which an ``.obj`` (convex hull for compliant geometry) would no
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -97,23 +98,25 @@ def TetMesh(model, sigma_lo: float, sigma_hi: float, *, step_m: float = 8e-3, nu
     return V, tets
 
 
+def _Rows(fmt: str, array: np.ndarray) -> str:
+    buffer = io.StringIO()
+    np.savetxt(buffer, array, fmt=fmt)
+    return buffer.getvalue()
+
+
 def _WriteVtk(path: Path, V: np.ndarray, T: np.ndarray) -> None:
-    lines = ["# vtk DataFile Version 3.0", "drake_us arm tetrahedral mesh (metres, frame A)", "ASCII",
-             "DATASET UNSTRUCTURED_GRID", f"POINTS {len(V)} double"]
-    lines += [f"{x:.7f} {y:.7f} {z:.7f}" for x, y, z in V]
-    lines.append(f"CELLS {len(T)} {5 * len(T)}")
-    lines += [f"4 {a} {b} {c} {d}" for a, b, c, d in T]
-    lines.append(f"CELL_TYPES {len(T)}")
-    lines += ["10"] * len(T)
-    path.write_text("\n".join(lines) + "\n")
+    header = ("# vtk DataFile Version 3.0\ndrake_us arm tetrahedral mesh (metres, frame A)\nASCII\n"
+              f"DATASET UNSTRUCTURED_GRID\nPOINTS {len(V)} double\n")
+    cells = np.column_stack([np.full(len(T), 4), T])
+    path.write_text(header + _Rows("%.7f", V) + f"CELLS {len(T)} {5 * len(T)}\n" + _Rows("%d", cells)
+                    + f"CELL_TYPES {len(T)}\n" + "10\n" * len(T))
 
 
 def _WriteObj(path: Path, V: np.ndarray, F: np.ndarray, N: np.ndarray) -> None:
-    lines = ["# drake_us arm skin (metres, frame A), smooth analytic vertex normals"]
-    lines += [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in V]
-    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in N]
-    lines += [f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in F + 1]
-    path.write_text("\n".join(lines) + "\n")
+    F1 = np.repeat(F + 1, 2, axis=1)  # "a//a" pairs: vertex and normal share the index
+    path.write_text("# drake_us arm skin (metres, frame A), smooth analytic vertex normals\n"
+                    + _Rows("v %.7f %.7f %.7f", V) + _Rows("vn %.6f %.6f %.6f", N)
+                    + _Rows("f %d//%d %d//%d %d//%d", F1))
 
 
 def _Inertial(V: np.ndarray, T: np.ndarray) -> str:
