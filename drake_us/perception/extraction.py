@@ -32,18 +32,25 @@ Two modes:
 - ``robust`` (default): a table plane ``n . p + d = 0`` is fitted to the depth cloud (seeded RANSAC
   with least-squares refits) and ``I`` is the *plane-rectified depth* ``-n . p`` (mm): the depth a
   virtual camera at the same place but looking along the table normal would measure, so the
-  paper's feature and thresholds run unchanged on height above the table. Two extra stops make
-  the walk hold in a cluttered room: the table itself (height below ``table_height_floor_m``,
-  which catches a flank meeting the table without a jump under a tilted camera) and a rise by more
-  than ``Delta`` (``-f > T_d``: the walk climbs onto a box, a bottle or the torso; a convex arm
-  section only falls away from its crest).
+  paper's feature and thresholds run unchanged on height above the table, whatever the tilt.
+  The feature still decides where the surface starts to fall away (``f > T_d``), but with k = 2
+  and Delta = 5 mm it fires on the arm's own steep flank one to several pixels inside the
+  silhouette (worse under noise and tilt; this is what limits the paper mode's IoU). From there
+  the walk goes on, up to ``edge_refine_px``, and the edge is the largest single-pixel jump of at
+  least 2 Delta (the silhouette), else the first sample on the table (height below
+  ``table_height_floor_m``: a flank that a tilted camera sees running down to the table without
+  a jump), else the first *rise* of more than 2 Delta over k pixels (a wall: the walk meets a
+  box, a bottle or the torso; the arm itself only climbs gently towards its crest). The walk
+  never passes the first table sample or rise. Rises and table samples also end a line before
+  the feature fires.
 
-Segment masks are the polygons through the edge points, split at the elbow by the bisector of
-the two segment directions (the same split the patient model's links use). The forearm path is
-continued past the elbow and the upper-arm path started before it by ``elbow_extension_m`` so
-that the elbow's outer corner is covered, and the forearm path starts ``wrist_extension_m`` before
-the wrist joint centre (the skin goes on past it); those extra seeds count only within the arm's
-half width of the joint and, in robust mode, only where the seed itself is above the table.
+Segment masks are filled between the edge points of neighbouring seeds, split at the elbow by the
+bisector of the two segment directions (the same split the patient model's links use); invalid
+pixels inside stay in the mask (the clouds skip them). The forearm path is continued past the
+elbow and the upper-arm path started before it by ``elbow_extension_m`` so that the elbow's outer
+corner is covered, and the forearm path starts ``wrist_extension_m`` before the wrist joint centre
+(the skin goes on past it). Those extra seeds count, in robust mode, where the seed itself is
+above the table, in paper mode within the arm's half width of the joint.
 """
 
 from __future__ import annotations

@@ -264,17 +264,19 @@ def _LongestPath(pts: np.ndarray) -> np.ndarray:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, shortest_path
 
-    index = {tuple(p): i for i, p in enumerate(pts)}
+    H, W = pts.max(0) + 2
+    index = np.full((H + 1, W + 1), -1, np.int64)
+    index[pts[:, 0], pts[:, 1]] = np.arange(len(pts))
     rows, cols = [], []
     for dr in (-1, 0, 1):
         for dc in (-1, 0, 1):
             if dr == 0 and dc == 0:
                 continue
-            for i, p in enumerate(pts):
-                j = index.get((p[0] + dr, p[1] + dc))
-                if j is not None:
-                    rows.append(i)
-                    cols.append(j)
+            j = index[pts[:, 0] + dr, pts[:, 1] + dc]  # -1 wraps to the padded border: empty
+            ok = j >= 0
+            rows.append(np.flatnonzero(ok))
+            cols.append(j[ok])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
     g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(pts), len(pts))).tocsr()
     order = breadth_first_order(g, 0, directed=False, return_predecessors=False)
     d0 = shortest_path(g, indices=order[0], unweighted=True, directed=False)
