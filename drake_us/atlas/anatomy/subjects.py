@@ -1,6 +1,6 @@
 """Subject parameters of the anatomical arm model: six fixed volunteers V1..V6 and random ones.
 
-Every length is in metres, every angle in degrees (they are anatomy knobs, not poses). The
+Every length is in metres (SI); the few angles are anatomy knobs in degrees, named ``*_deg``. The
 cross-section of the limb is an ellipse with half-width ``a`` (horizontal, across the arm) and
 half-height ``b`` (vertical, palm up); girth is its perimeter. Positions along a segment are given
 as fractions of that segment (0 = proximal joint, 1 = distal joint).
@@ -84,20 +84,20 @@ class SubjectParams:
     # Bifurcation of the brachial artery below the elbow joint centre (along the forearm), m.
     bifurcation_below_elbow: float = 0.030
     # Brachial artery angle on the ellipse at the axilla and at mid upper arm, deg (medial > 0).
-    brachial_angle_proximal: float = 78.0
-    brachial_angle_mid: float = 65.0
+    brachial_angle_proximal_deg: float = 78.0
+    brachial_angle_mid_deg: float = 65.0
     # Brachial artery centre depth below skin at mid upper arm and at the elbow, m.
     brachial_depth_mid: float = 0.013
     brachial_depth_elbow: float = 0.015
     # Radial artery angle on the ellipse at mid forearm and at the wrist, deg (radial side < 0).
-    radial_angle_mid: float = -24.0
-    radial_angle_wrist: float = -36.0
+    radial_angle_mid_deg: float = -24.0
+    radial_angle_wrist_deg: float = -36.0
     # Radial artery centre depth below skin at mid forearm and at the wrist, m.
     radial_depth_mid: float = 0.010
     radial_depth_wrist: float = 3.2e-3
     # Ulnar artery angle on the ellipse at mid forearm and at the wrist, deg (ulnar side > 0).
-    ulnar_angle_mid: float = 30.0
-    ulnar_angle_wrist: float = 40.0
+    ulnar_angle_mid_deg: float = 30.0
+    ulnar_angle_wrist_deg: float = 40.0
     # Ulnar artery centre depth below skin at mid forearm and at the wrist, m.
     ulnar_depth_mid: float = 0.016
     ulnar_depth_wrist: float = 5.0e-3
@@ -148,17 +148,17 @@ _V1 = SubjectParams()
 _SUBJECTS = {
     "V1": _V1,
     "V2": _Scaled(_V1, "V2", 1.07, 0.93, fat_upperarm=4.0e-3, fat_forearm=3.0e-3, radial_radius=1.05e-3,
-                  radial_depth_mid=0.009, radial_angle_wrist=-33.0, brachial_radius=1.85e-3),
+                  radial_depth_mid=0.009, radial_angle_wrist_deg=-33.0, brachial_radius=1.85e-3),
     "V3": _Scaled(_V1, "V3", 0.92, 1.02, fat_upperarm=7.5e-3, fat_forearm=5.0e-3, radial_radius=1.30e-3,
-                  radial_depth_mid=0.011, radial_angle_mid=-20.0, bifurcation_below_elbow=0.025),
+                  radial_depth_mid=0.011, radial_angle_mid_deg=-20.0, bifurcation_below_elbow=0.025),
     "V4": _Scaled(_V1, "V4", 1.01, 1.12, fat_upperarm=9.0e-3, fat_forearm=6.0e-3, fat_wrist=1.6e-3,
                   radial_radius=1.25e-3, radial_depth_mid=0.012, radial_depth_wrist=3.6e-3,
-                  brachial_radius=2.2e-3, ulnar_angle_mid=26.0),
+                  brachial_radius=2.2e-3, ulnar_angle_mid_deg=26.0),
     "V5": _Scaled(_V1, "V5", 0.96, 0.88, fat_upperarm=3.5e-3, fat_forearm=2.5e-3, fat_wrist=1.0e-3,
                   radial_radius=1.00e-3, radial_depth_mid=0.0087, radial_depth_wrist=2.8e-3,
-                  radial_angle_wrist=-40.0, bifurcation_below_elbow=0.038),
+                  radial_angle_wrist_deg=-40.0, bifurcation_below_elbow=0.038),
     "V6": _Scaled(_V1, "V6", 1.12, 1.06, fat_upperarm=5.0e-3, radial_radius=1.38e-3,
-                  radial_depth_mid=0.0105, brachial_radius=2.1e-3, brachial_angle_mid=60.0),
+                  radial_depth_mid=0.0105, brachial_radius=2.1e-3, brachial_angle_mid_deg=60.0),
 }
 
 
@@ -185,10 +185,10 @@ def RandomSubject(seed: int) -> SubjectParams:
         radial_radius=float(np.clip(rng.normal(1.18e-3, 0.2e-3), 0.85e-3, 1.55e-3)),  # Beniwal 2014
         ulnar_radius=U(1.10e-3, 1.45e-3), brachial_radius=U(1.75e-3, 2.3e-3),
         bifurcation_below_elbow=U(0.022, 0.040),
-        brachial_angle_mid=U(58.0, 72.0), brachial_depth_mid=U(0.011, 0.016),
-        radial_angle_mid=U(-28.0, -18.0), radial_angle_wrist=U(-41.0, -31.0),
+        brachial_angle_mid_deg=U(58.0, 72.0), brachial_depth_mid=U(0.011, 0.016),
+        radial_angle_mid_deg=U(-28.0, -18.0), radial_angle_wrist_deg=U(-41.0, -31.0),
         radial_depth_mid=U(0.0088, 0.0115), radial_depth_wrist=U(2.6e-3, 3.8e-3),
-        ulnar_angle_mid=U(24.0, 34.0), ulnar_depth_mid=U(0.013, 0.019),
+        ulnar_angle_mid_deg=U(24.0, 34.0), ulnar_depth_mid=U(0.013, 0.019),
     )
     subject.Validate()
     return subject

@@ -84,7 +84,7 @@ def test_vessel_centrelines_run_wrist_to_shoulder_and_bend_with_arm():
 @pytest.mark.parametrize("sid", SUBJECT_IDS)
 def test_radial_artery_depth_and_side(sid):
     model = ArmModel(sid, 140.0)
-    p_skin, _ = model.SampleSkin(0.5e-3)
+    p_skin, _ = model.SampleSkin(1.0e-3)
     tree = cKDTree(p_skin)
     radial = model.VesselCenterline("radial", spacing_m=1e-3)
     lm = model.landmarks_A
@@ -139,7 +139,7 @@ def test_truth_is_json_and_complete():
     assert truth["labels"]["radial_artery"] == 8
 
 
-@pytest.mark.parametrize("elbow_deg", [90.0, 112.0, 135.0, 158.0, 180.0])
+@pytest.mark.parametrize("elbow_deg", [90.0, 112.0, 135.0, 158.0, 179.999, 180.0])
 @pytest.mark.parametrize("subject", ["V4", "V5", 17, 23])
 def test_tube_coordinates_round_trip_inside_the_limb(subject, elbow_deg):
     # Unique tube coordinates everywhere inside the limb, the elbow bend included: posing never
