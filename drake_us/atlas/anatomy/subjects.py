@@ -65,11 +65,13 @@ class SubjectParams:
     fat_wrist: float = 1.2e-3
     # Humerus shaft radius, m.
     humerus_radius: float = 0.0115
-    # Radius bone radius at the elbow and at the wrist, m (it widens distally).
+    # Radius bone radius at the elbow, m.
     radius_bone_radius_elbow: float = 0.0065
+    # Radius bone radius at the wrist, m (it widens distally).
     radius_bone_radius_wrist: float = 0.0100
-    # Ulna radius at the elbow and at the wrist, m (it narrows distally).
+    # Ulna radius at the elbow, m.
     ulna_radius_elbow: float = 0.0085
+    # Ulna radius at the wrist, m (it narrows distally).
     ulna_radius_wrist: float = 0.0055
     # Brachial artery lumen radius, m.
     brachial_radius: float = 2.0e-3
@@ -83,23 +85,29 @@ class SubjectParams:
     vein_gap: float = 0.8e-3
     # Bifurcation of the brachial artery below the elbow joint centre (along the forearm), m.
     bifurcation_below_elbow: float = 0.030
-    # Brachial artery angle on the ellipse at the axilla and at mid upper arm, deg (medial > 0).
+    # Brachial artery angle on the ellipse at the axilla, deg (medial > 0).
     brachial_angle_proximal_deg: float = 78.0
+    # Brachial artery angle on the ellipse at mid upper arm, deg.
     brachial_angle_mid_deg: float = 65.0
-    # Brachial artery centre depth below skin at mid upper arm and at the elbow, m.
+    # Brachial artery centre depth below skin at mid upper arm, m.
     brachial_depth_mid: float = 0.013
+    # Brachial artery centre depth below skin at the elbow, m.
     brachial_depth_elbow: float = 0.015
-    # Radial artery angle on the ellipse at mid forearm and at the wrist, deg (radial side < 0).
+    # Radial artery angle on the ellipse at mid forearm, deg (radial side < 0).
     radial_angle_mid_deg: float = -24.0
+    # Radial artery angle on the ellipse at the wrist, deg.
     radial_angle_wrist_deg: float = -36.0
-    # Radial artery centre depth below skin at mid forearm and at the wrist, m.
+    # Radial artery centre depth below skin at mid forearm, m (about 8-12 mm).
     radial_depth_mid: float = 0.010
+    # Radial artery centre depth below skin at the wrist, m (about 2-4 mm).
     radial_depth_wrist: float = 3.2e-3
-    # Ulnar artery angle on the ellipse at mid forearm and at the wrist, deg (ulnar side > 0).
+    # Ulnar artery angle on the ellipse at mid forearm, deg (ulnar side > 0).
     ulnar_angle_mid_deg: float = 30.0
+    # Ulnar artery angle on the ellipse at the wrist, deg.
     ulnar_angle_wrist_deg: float = 40.0
-    # Ulnar artery centre depth below skin at mid forearm and at the wrist, m.
+    # Ulnar artery centre depth below skin at mid forearm, m.
     ulnar_depth_mid: float = 0.016
+    # Ulnar artery centre depth below skin at the wrist, m.
     ulnar_depth_wrist: float = 5.0e-3
 
     def Validate(self) -> None:
