@@ -105,8 +105,12 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
                 force_rate_N_s: float = 0.0,
                 speed_m_s: float, q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                 tau_command: np.ndarray, estop: bool, state_stamp: float | None,
-                command_stamp: float | None, image_stamp: float | None) -> Reason:
-    """The most urgent violated limit (NONE if all is well); order = priority."""
+                command_stamp: float | None, image_stamp: float | None,
+                workspace: tuple[np.ndarray, np.ndarray] | None = None) -> Reason:
+    """The most urgent violated limit (NONE if all is well); order = priority.
+
+    ``workspace`` (lower, upper) arrays may be passed to skip converting the config's lists.
+    """
     if estop:
         return Reason.ESTOP
     if force_N > config.force_limit_N or (
@@ -118,13 +122,16 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
         return Reason.STALE_COMMAND
     if image_stamp is not None and t - image_stamp > config.image_deadline_s:
         return Reason.STALE_IMAGE
-    if not np.all(np.isfinite(tau_command)):
+    if not np.isfinite(tau_command).all():
         return Reason.BAD_COMMAND
     if speed_m_s > config.speed_limit_m_s:
         return Reason.SPEED_LIMIT
-    if np.any(p_WP < config.workspace_lower_m) or np.any(p_WP > config.workspace_upper_m):
+    lower, upper = workspace if workspace is not None else (
+        np.asarray(config.workspace_lower_m), np.asarray(config.workspace_upper_m))
+    if (p_WP < lower).any() or (p_WP > upper).any():
         return Reason.WORKSPACE
-    if np.any(q < q_lower + config.joint_margin_rad) or np.any(q > q_upper - config.joint_margin_rad):
+    margin = config.joint_margin_rad
+    if (q < q_lower + margin).any() or (q > q_upper - margin).any():
         return Reason.JOINT_LIMIT
     return Reason.NONE
 

@@ -67,6 +67,8 @@ class SafetySupervisor(LeafSystem):
         self._plant = robot.plant
         self._add_gravity = add_gravity
         self._tau_max = robot.effort_limit
+        self._workspace = (np.asarray(config.workspace_lower_m, float),
+                           np.asarray(config.workspace_upper_m, float))
         self._command_port = self.DeclareVectorInputPort("torque_command", 7)
         self._state_port = self.DeclareVectorInputPort("iiwa_state", 14)
         self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
@@ -120,7 +122,7 @@ class SafetySupervisor(LeafSystem):
             tau_command=tau_cmd, estop=estop,
             state_stamp=self._Optional(self._state_stamp_port, context),
             command_stamp=self._Optional(self._command_stamp_port, context),
-            image_stamp=self._Optional(self._image_stamp_port, context))
+            image_stamp=self._Optional(self._image_stamp_port, context), workspace=self._workspace)
         new_mode = NextMode(mode, reason)
         if new_mode != mode:
             x[_T_TRIGGER] = t
@@ -164,7 +166,7 @@ class SafetySupervisor(LeafSystem):
             # Pass-through without an extra tick of delay; never beyond the effort limits and
             # never a NaN (a non-finite command becomes zero here and a HOLD at the next tick).
             tau = self._command_port.Eval(context)
-            if not np.all(np.isfinite(tau)):
+            if not np.isfinite(tau).all():
                 tau = np.zeros(7)
             output.SetFromVector(np.clip(tau, -self._tau_max, self._tau_max))
         else:

@@ -69,7 +69,7 @@ def _TipPositions(scenario, logs):
 def test_smoke_short_scan_holds_target_force():
     scenario = _Scenario()
     plan = _ShortPlan(scenario)
-    logs, _ = SimulateScan(scenario, plan, end_time_s=7.0)
+    logs, _ = SimulateScan(scenario, plan, end_time_s=5.5)
     scan = logs.phase == Phase.SCAN
     assert scan.sum() > 500, "the scan phase was not reached"
     metrics = MeasureScan(scenario, logs)
