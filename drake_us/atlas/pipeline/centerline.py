@@ -46,8 +46,7 @@ def LargestComponent(mask: np.ndarray) -> np.ndarray:
     sizes = np.bincount(lab.ravel())
     sizes[0] = 0
     keep = int(np.argmax(sizes))
-    if n > 1:
-        _log.info("lumen mask has %d components; keeping the largest (%d of %d voxels)", n,
+    _log.info("lumen mask has %d components; keeping the largest (%d of %d voxels)", n,
                   sizes[keep], int(sizes.sum()))
     return lab == keep
 
@@ -151,11 +150,11 @@ class _LumenSampler:
 
     def __init__(self, mask: np.ndarray, h_mm: float):
         self._mask = mask
-        self._h = h_mm
+        self.h_mm = h_mm
         self._shape = np.array(mask.shape)
 
     def Inside(self, q: np.ndarray) -> np.ndarray:
-        ijk = np.rint(q / self._h).astype(np.int64)
+        ijk = np.rint(q / self.h_mm).astype(np.int64)
         ok = np.all((ijk >= 0) & (ijk < self._shape), axis=-1)
         out = np.zeros(q.shape[:-1], dtype=bool)
         ii = ijk[ok]
@@ -165,7 +164,7 @@ class _LumenSampler:
     def RayExits(self, p: np.ndarray, d: np.ndarray, t_max_mm: float) -> np.ndarray:
         """Distance (mm) from each centre p (N, 3) along unit directions d (N, K, 3) to the first
         point outside the lumen; coarse march at h/4, then bisection to ~h/500."""
-        step = self._h / 4.0
+        step = self.h_mm / 4.0
         ts = np.arange(step, t_max_mm + step, step)
         q = p[:, None, None, :] + ts[None, None, :, None] * d[:, :, None, :]
         inside = self.Inside(q)  # (N, K, S)
@@ -195,7 +194,7 @@ def _FitSections(p, t, sampler: _LumenSampler, t_max_mm: float, num_rays: int):
                         for i in range(0, len(p), 128)])
     B = np.stack([np.ones_like(th), np.cos(th), np.sin(th), np.cos(2 * th), np.sin(2 * th)], 1)
     med = np.median(r, axis=1, keepdims=True)
-    w = (np.abs(r - med) < np.maximum(0.5 * med, 2 * sampler._h)).astype(float)
+    w = (np.abs(r - med) < np.maximum(0.5 * med, 2 * sampler.h_mm)).astype(float)
     # Weighted normal equations, one 5 x 5 system per section.
     M = np.einsum("nk,ki,kj->nij", w, B, B) + 1e-9 * np.eye(5)
     coeffs = np.linalg.solve(M, np.einsum("nk,ki,nk->ni", w, B, r)[..., None])[..., 0]
@@ -218,15 +217,16 @@ def _SmoothAlong(x: np.ndarray, sigma_pts: float, *, odd: bool = False) -> np.nd
 
 def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
                       smooth_mm: float = 1.5, ellipse_smooth_mm: float = 6.0, num_rays: int = 72,
-                      iterations: int = 4,
-                      name: str = "vessel") -> np.ndarray:
+                      iterations: int = 4, name: str = "vessel") -> np.ndarray:
     """Centerline of the lumen ``mask`` (I, J, K bool, isotropic voxels of ``h_mm``).
 
     Returns (M, 4): x, y, z in the scaled index frame V (mm; voxel (i,j,k) sits at h*(i,j,k))
     and the radius (mm) of the maximal inscribed sphere of the smoothed lumen surface, one point
     every ``spacing_mm`` of arc length, ordered from one end of the vessel to the other (the
     caller orients it). ``smooth_mm`` is the Gaussian scale of the surface and path smoothing
-    along the vessel, ``ellipse_smooth_mm`` that of the section's ellipticity (mode 2).
+    along the vessel, ``ellipse_smooth_mm`` that of the section's ellipticity (mode 2);
+    ``num_rays`` rays per section; ``iterations`` re-centring passes. ``name`` is for messages.
+    Raises DrakeUsError for an empty lumen or one too short for its width.
     """
     if not mask.any():
         raise DrakeUsError(f"the {name} label has no voxels.")
@@ -257,7 +257,8 @@ def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
     # The largest circle inside r(theta) = a0 + c2 cos(2 theta - phi), centred on the axis: the
     # sphere inscribed in a slowly varying tube is its section's inscribed circle.
     radius = c[:, 0] - np.hypot(c[:, 3], c[:, 4])
-    _log.debug("a0 %.4f c2 %.4f rms %.4f", c[:, 0].mean(), np.hypot(c[:, 3], c[:, 4]).mean(), rms.mean())
+    _log.debug("%s: mean section radius %.4f mm, ellipticity %.4f mm, ray rms residual %.4f mm",
+               name, c[:, 0].mean(), np.hypot(c[:, 3], c[:, 4]).mean(), rms.mean())
 
     # Drop the points near the vessel's ends, whose sphere would reach through the end cap.
     ahead = sampler.Inside(p + radius[:, None] * t) & sampler.Inside(p - radius[:, None] * t)
@@ -269,6 +270,7 @@ def ExtractCenterline(mask: np.ndarray, h_mm: float, *, spacing_mm: float = 1.0,
     if last - first + 1 < 2:
         raise DrakeUsError(f"the {name} centerline has fewer than 2 points.")
     return np.column_stack([p[keep] + offset, radius[keep]])
+
 
 def MeasureCrossSectionRadii(mask: np.ndarray, h_mm: float, centerline_mm: np.ndarray, *,
                              half_width_mm: float | None = None, step_mm: float = 0.04) -> np.ndarray:
