@@ -98,7 +98,7 @@ def ReadDepthPng(path: "str | Path") -> np.ndarray:
     if raw.dtype != np.uint16:
         raise DrakeUsError(
             f"The depth image {path} is {raw.dtype} but must be a 16-bit PNG in millimetres.")
-    depth = raw.astype(np.float32) * 1e-3
+    depth = raw.astype(np.float32) * np.float32(1e-3)
     depth[raw == 0] = np.nan
     return depth
 
@@ -191,7 +191,9 @@ class DepthNoiseModel:
         out = depth + rng.standard_normal(depth.shape) * (
             self.sigma_0_m + self.sigma_quadratic_per_m * np.nan_to_num(depth) ** 2)
         if self.quantum_m > 0:
-            out = np.round(out / self.quantum_m) * self.quantum_m
+            # The same float32 product ReadDepthPng forms, so a recorded frame replays bit-exact.
+            steps = np.round(np.nan_to_num(out) / self.quantum_m)
+            out = steps.astype(np.float32) * np.float32(self.quantum_m)
         drop = ~valid | (depth < self.min_range_m) | (depth > self.max_range_m)
         drop |= rng.random(depth.shape) < self.dropout_probability
         if self.edge_dropout_probability > 0:
@@ -202,8 +204,9 @@ class DepthNoiseModel:
             lo = cv2.erode(far, kernel)
             edge = (hi - lo) > self.edge_jump_m
             drop |= edge & (rng.random(depth.shape) < self.edge_dropout_probability)
+        out = out.astype(np.float32)
         out[drop] = np.nan
-        return out.astype(np.float32)
+        return out
 
 
 class ReplaySource:

@@ -46,8 +46,12 @@ def MaskCloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarra
     import open3d as o3d
 
     config = config or CloudConfig()
-    p = BackProject(CleanDepth(depth_m), intrinsics)[mask]
-    p = p[np.isfinite(p[:, 2])].astype(np.float64)
+    v, u = np.nonzero(mask)
+    z = CleanDepth(depth_m)[v, u].astype(np.float64)
+    ok = np.isfinite(z)
+    u, v, z = u[ok], v[ok], z[ok]
+    p = np.stack([(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z,
+                  z], axis=1)
     if len(p) < 10:
         raise DrakeUsError(f"A segment mask holds only {len(p)} valid depth pixels; no cloud.")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))

@@ -9,8 +9,8 @@ Every detector returns :class:`JointKeypoints`. Detectors:
   true joint centres and adds Gaussian pixel noise and random misses; it is not a detector;
 - :func:`LoadJointsJson`: recorded keypoints ``{"shoulder": [u, v], "elbow": ..., "wrist": ...}``;
 - :class:`MedialAxisKeypoints`: detector-free: the arm is the largest blob above the table; its
-  medial axis (skeleton) runs wrist to shoulder and the elbow is the axis point farthest from the
-  chord between the two ends; the wider end is the shoulder.
+  medial axis (skeleton) runs wrist to shoulder, the elbow is the break point of the best
+  two-line fit to it, and the wider part is the upper arm.
 """
 
 from __future__ import annotations
@@ -203,15 +203,17 @@ class MedialAxisConfig:
     min_height_m: float = 0.012
     # Pixels higher than this are not arm (a torso, a bottle), metres.
     max_height_m: float = 0.14
-    # Skeleton points this far (fraction of the axis length) from each end form the end segments.
-    end_fraction: float = 0.1
+    # The elbow is searched at least this fraction of the axis length away from either end.
+    end_fraction: float = 0.15
 
 
 class MedialAxisKeypoints:
     """Elbow at the bend of the depth-segmented arm's medial axis; ends = wrist and shoulder.
 
-    Assumes the arm is the largest object on the table within the height band and that the
-    shoulder end is wider than the wrist end. Confidence: 0.5 for every joint (a heuristic).
+    The arm is the largest object on the table within the height band; its skeleton's longest
+    path is the medial axis; the elbow is where two straight lines fit the axis best; the wider
+    of the two parts is the upper arm. The axis ends lie about one radius inside the blob's
+    ends. Confidence: 0.5 for every joint (a heuristic, not a detector).
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, config: MedialAxisConfig | None = None):
@@ -239,24 +241,45 @@ class MedialAxisKeypoints:
         pts = np.argwhere(skel)  # (row, col)
         if len(pts) < 10:
             raise DrakeUsError("The object above the table is too small to be an arm.")
-        path = _LongestPath(pts)
-        ends = path[[0, -1]]
+        path = _LongestPath(pts).astype(np.float64)
+        if len(path) < 20:
+            raise DrakeUsError("The object above the table is too short to be a bent arm.")
+        k = _BestBend(path, max(5, int(c.end_fraction * len(path))))
         dist = ndimage.distance_transform_edt(arm)
-        k = max(3, int(c.end_fraction * len(path)))
-        width0 = np.median(dist[path[:k, 0], path[:k, 1]])
-        width1 = np.median(dist[path[-k:, 0], path[-k:, 1]])
-        if width0 > width1:
-            path = path[::-1]
-            ends = ends[::-1]
-        wrist, shoulder = ends[0].astype(float), ends[1].astype(float)
-        chord = shoulder - wrist
-        rel = path - wrist
-        off = np.abs(rel[:, 0] * chord[1] - rel[:, 1] * chord[0]) / (np.linalg.norm(chord) + 1e-9)
-        elbow = path[int(np.argmax(off))].astype(float)
+        width = dist[path[:, 0].astype(int), path[:, 1].astype(int)]
+        # The upper arm is the wider segment (its end may be cut by the torso or an occluder,
+        # so compare the segments, not the ends).
+        if np.median(width[:k]) > np.median(width[k:]):
+            path, k = path[::-1], len(path) - 1 - k
+        wrist, elbow, shoulder = path[0], path[k], path[-1]
         uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
         return JointKeypoints(pixels={"wrist": uv(wrist), "elbow": uv(elbow),
                                       "shoulder": uv(shoulder)},
                               confidence={n: 0.5 for n in JOINT_NAMES})
+
+
+def _BestBend(path: np.ndarray, margin: int) -> int:
+    """Index splitting ``path`` (N, 2) into the two straight lines that fit it best.
+
+    Total least squares per side from prefix/suffix sums of the moments; the residual of a set is
+    its count times the smaller eigenvalue of its 2 x 2 covariance.
+    """
+    x, y = path[:, 0], path[:, 1]
+    m = np.stack([np.ones_like(x), x, y, x * x, y * y, x * y], 1)
+    pre = np.cumsum(m, 0)
+    suf = np.cumsum(m[::-1], 0)[::-1]
+
+    def Residual(s):
+        n = s[:, 0]
+        cxx = s[:, 3] / n - (s[:, 1] / n) ** 2
+        cyy = s[:, 4] / n - (s[:, 2] / n) ** 2
+        cxy = s[:, 5] / n - s[:, 1] * s[:, 2] / n ** 2
+        lam = 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy ** 2)
+        return n * np.maximum(lam, 0.0)
+
+    ks = np.arange(margin, len(path) - margin)
+    cost = Residual(pre[ks]) + Residual(suf[ks])
+    return int(ks[np.argmin(cost)])
 
 
 def _LongestPath(pts: np.ndarray) -> np.ndarray:

@@ -41,9 +41,10 @@ def test_all_volunteers_at_three_angles(tmp_path):
     assert ious.min() >= 0.90
 
 
-def test_station_diagram_camera_source_keypoints_perception(tmp_path):
-    """The station's camera ports -> CameraSource (noise) -> ArmPerception with the simulated
-    keypoint sensor model; the target clouds lie on the volunteer's skin in B."""
+@pytest.fixture(scope="module")
+def station_diagram(tmp_path_factory):
+    """The station's camera ports -> CameraSource (noise) -> ArmPerception, with the simulated
+    keypoint sensor model, for volunteer V3 at 120 deg."""
     from pydrake.systems.framework import DiagramBuilder
 
     from drake_us.atlas.anatomy import ArmModel, GetSubject
@@ -53,9 +54,10 @@ def test_station_diagram_camera_source_keypoints_perception(tmp_path):
     from drake_us.scenario import LoadScenario
     from drake_us.station import MakeScanStation
 
+    folder = tmp_path_factory.mktemp("V3_120")
     arm = ArmModel(GetSubject("V3"), 120)
-    sdf = arm.WriteDrakeModel(tmp_path)
-    _EnsureObjNormals(tmp_path)
+    sdf = arm.WriteDrakeModel(folder)
+    _EnsureObjNormals(folder)
     scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name="Sim")
     scenario.patient.model = str(sdf)
     K = StationIntrinsics(scenario)
@@ -75,12 +77,61 @@ def test_station_diagram_camera_source_keypoints_perception(tmp_path):
     builder.Connect(kp.GetOutputPort("joints"), perc.GetInputPort("joints"))
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
-    target = perc.GetOutputPort("target").Eval(perc.GetMyContextFromRoot(ctx))
-    p_AS, _ = arm.SampleSkin(2e-3)
+    return dict(arm=arm, X_WA=X_WA, K=K, cam=cam, kp=kp, perc=perc, ctx=ctx)
+
+
+def test_station_diagram_camera_source_keypoints_perception(station_diagram):
+    """The target clouds lie on the volunteer's skin in B; the joints near the true centres."""
     from scipy.spatial import cKDTree
+
+    d = station_diagram
+    arm, X_WA, perc = d["arm"], d["X_WA"], d["perc"]
+    target = perc.GetOutputPort("target").Eval(perc.GetMyContextFromRoot(d["ctx"]))
+    p_AS, _ = arm.SampleSkin(2e-3)
     tree = cKDTree(np.asarray([X_WA @ p for p in p_AS]))
     for seg in (target.forearm, target.upperarm):
         dist, _ = tree.query(seg.p_B)
         assert len(seg.p_B) > 300 and np.median(dist) < 0.003
     for n, p in arm.landmarks_A.items():
         assert np.linalg.norm(target.joints_B[n] - X_WA @ p) < 0.03
+
+
+def test_recorded_simulated_camera_replays_to_the_same_clouds(station_diagram, tmp_path):
+    """Record the simulated camera's frame, replay the folder: identical clouds (the noise model
+    already rounds to whole millimetres, as the 16-bit PNG stores them)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource
+    from pydrake.common.value import AbstractValue
+
+    from drake_us.perception.camera import FrameRecorder, ReplaySource, RgbdFrame
+    from drake_us.perception.systems import ArmPerception, CameraSource
+
+    d = station_diagram
+    K, cam, perc, ctx = d["K"], d["cam"], d["perc"], d["ctx"]
+    cam_ctx = cam.GetMyContextFromRoot(ctx)
+    depth_image = cam.GetOutputPort("depth_image").Eval(cam_ctx)
+    color_image = cam.GetOutputPort("color_image").Eval(cam_ctx)
+    X_BC = cam.GetOutputPort("X_BC").Eval(cam_ctx)
+    depth = np.array(depth_image.data, np.float32).reshape(K.height, K.width)
+    color = np.array(color_image.data, np.uint8).reshape(K.height, K.width, 4)[..., :3]
+    recorder = FrameRecorder(tmp_path / "rec", K, X_BC=X_BC)
+    recorder.Write(RgbdFrame(color=color, depth_m=np.where(depth > 0, depth, np.nan),
+                             intrinsics=K))
+    live = perc.GetOutputPort("target").Eval(perc.GetMyContextFromRoot(ctx))
+    joints = d["kp"].GetOutputPort("joints").Eval(d["kp"].GetMyContextFromRoot(ctx))
+
+    builder = DiagramBuilder()
+    replay = builder.AddSystem(CameraSource(K, replay=ReplaySource(tmp_path / "rec")))
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(joints)))
+    perc2 = builder.AddSystem(ArmPerception(K))
+    builder.Connect(replay.GetOutputPort("depth_image"), perc2.GetInputPort("depth_image"))
+    builder.Connect(replay.GetOutputPort("X_BC"), perc2.GetInputPort("X_BC"))
+    builder.Connect(source.get_output_port(), perc2.GetInputPort("joints"))
+    diagram = builder.Build()
+    replayed = perc2.GetOutputPort("target").Eval(
+        perc2.GetMyContextFromRoot(diagram.CreateDefaultContext()))
+    for a, b in ((live.forearm, replayed.forearm), (live.upperarm, replayed.upperarm)):
+        np.testing.assert_array_equal(a.p_C, b.p_C)
+        np.testing.assert_array_equal(a.n_C, b.n_C)
+        np.testing.assert_allclose(a.p_B, b.p_B, atol=1e-9)  # X_BC via the calibration file
+    assert (live.forearm_mask == replayed.forearm_mask).all()
