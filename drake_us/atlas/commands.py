@@ -39,8 +39,10 @@ def Register(subparsers) -> None:
     )
     atlas.add_argument("--labels", help="integer label volume, NIfTI (.nii/.nii.gz), isotropic "
                        "voxels, affine in mm")
-    atlas.add_argument("--label-map", help='labels.json: {"name": value}; names the arteries '
-                       "radial_artery and/or brachial_artery")
+    atlas.add_argument("--label-map", help='labels.json: {"name": value}; must name the radial '
+                       "and/or brachial artery: radial_artery, radial, a_radialis, "
+                       "arteria_radialis; brachial_artery, brachial, a_brachialis, "
+                       "arteria_brachialis (case, spaces, dots and hyphens ignored)")
     atlas.add_argument("--landmarks", help='landmarks.json: {"shoulder": [x,y,z], "elbow": '
                        '[...], "wrist": [...]} in metres in the volume\'s world frame')
     atlas.add_argument("--voxel-mm", type=float, default=0.5,

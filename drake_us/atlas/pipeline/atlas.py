@@ -151,9 +151,10 @@ def BuildAtlasFromLabels(labels: np.ndarray, affine_mm: np.ndarray, label_map: d
         raise DrakeUsError(
             "the label volume holds no voxel of its artery label(s) "
             + ", ".join(f"{v} = {val}" for v, val in vessel_values.items()) + ".")
+    # Reported in atlas.json and the log, not as a warning: a failing build must print one line.
     unnamed = sorted(set(np.flatnonzero(counts).tolist()) - set(label_map.values()) - {0})
     if unnamed:
-        _log.warning("label values %s are in the volume but not in the label map", unnamed)
+        _log.info("label values %s are in the volume but not in the label map", unnamed)
 
     background = label_map.get("background", 0)
     h = grid.h_mm
@@ -185,14 +186,15 @@ def BuildAtlasFromLabels(labels: np.ndarray, affine_mm: np.ndarray, label_map: d
                       trajectory_vessel=np.array(names, dtype=object))
     if out_dir is not None:
         SaveAtlas(out_dir, atlas, labels=labels, affine_mm=affine_mm, label_map=label_map,
-                  config=config)
+                  config=config, extra={"unnamed_label_values": unnamed})
     return atlas
 
 
 def SaveAtlas(out_dir: str | Path, atlas: AtlasData, *, labels: np.ndarray | None = None,
               affine_mm: np.ndarray | None = None, label_map: dict[str, int] | None = None,
-              config: AtlasPipelineConfig | None = None) -> Path:
-    """Writes the atlas directory (layout in the module docstring); returns it."""
+              config: AtlasPipelineConfig | None = None, extra: dict | None = None) -> Path:
+    """Writes the atlas directory (layout in the module docstring); returns it. ``extra``:
+    more JSON-able metadata for ``atlas.json``."""
     out = Path(out_dir)
     try:
         (out / "vessels").mkdir(parents=True, exist_ok=True)
@@ -221,6 +223,7 @@ def SaveAtlas(out_dir: str | Path, atlas: AtlasData, *, labels: np.ndarray | Non
         meta["voxel_size_m"] = io.GridFromAffine(affine_mm).h_mm * 1e-3
     if config is not None:
         meta["config"] = dataclasses.asdict(config)
+    meta.update(extra or {})
     io.SaveJson(out / "atlas.json", meta)
     return out
 
