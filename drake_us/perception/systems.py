@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from drake_us.errors import DrakeUsError
@@ -179,7 +179,7 @@ def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
 
 
 class ArmPerception(LeafSystem):
-    """Depth + joint keypoints -> the registration's target clouds and 3D joints.
+    """Depth + joint keypoints -> the registration's target cloud and 3D joints.
 
     .. pydrake_system::
 
@@ -190,9 +190,16 @@ class ArmPerception(LeafSystem):
         - X_BC
         output_ports:
         - target
+        - target_cloud
+        - target_normals
+        - target_joints
 
-    ``joints`` carries :class:`JointKeypoints` (from any detector); ``target`` an
-    :class:`ArmTarget`. Bad frames (no arm, missing joints) raise DrakeUsError on evaluation.
+    ``joints`` carries :class:`JointKeypoints` (from any detector). ``target``: the whole
+    :class:`ArmTarget`; ``target_cloud`` / ``target_normals``: (N, 3) forearm then upper-arm points
+    and their outward (camera-facing) unit normals in the base B, metres, as the registration's
+    ``target_cloud`` input takes them; ``target_joints``: dict shoulder/elbow/wrist -> (3,) in B.
+    The extraction runs once per input change (a cache entry shared by the outputs). Bad frames
+    (no arm, missing joints) raise DrakeUsError on evaluation.
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, *,
@@ -209,12 +216,45 @@ class ArmPerception(LeafSystem):
         self._joints_in = self.DeclareAbstractInputPort(
             "joints", AbstractValue.Make(JointKeypoints({}, {})))
         self._X_BC_in = self.DeclareAbstractInputPort("X_BC", AbstractValue.Make(RigidTransform()))
+        self._target_cache = self.DeclareCacheEntry(
+            description="arm target",
+            value_producer=ValueProducer(allocate=lambda: AbstractValue.Make(None),
+                                         calc=self._CalcTargetCache),
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+        ticket = {self._target_cache.ticket()}
         self._target_out = self.DeclareAbstractOutputPort(
-            "target", lambda: AbstractValue.Make(None), self._CalcTarget)
+            "target", lambda: AbstractValue.Make(None), self._CalcTarget,
+            prerequisites_of_calc=ticket)
+        self._cloud_out = self.DeclareAbstractOutputPort(
+            "target_cloud", lambda: AbstractValue.Make(np.zeros((0, 3))), self._CalcCloud,
+            prerequisites_of_calc=ticket)
+        self._normals_out = self.DeclareAbstractOutputPort(
+            "target_normals", lambda: AbstractValue.Make(np.zeros((0, 3))), self._CalcNormals,
+            prerequisites_of_calc=ticket)
+        self._joints_out = self.DeclareAbstractOutputPort(
+            "target_joints", lambda: AbstractValue.Make(dict()), self._CalcJoints,
+            prerequisites_of_calc=ticket)
 
-    def _CalcTarget(self, context, output):
+    def _CalcTargetCache(self, context, value):
         depth = _DepthArray(self._depth_in.Eval(context))
         joints = self._joints_in.Eval(context).Require(self._min_confidence)
-        output.set_value(ExtractTarget(depth, self._intrinsics, joints,
-                                       self._X_BC_in.Eval(context),
-                                       extraction=self._extraction, cloud=self._cloud))
+        value.set_value(ExtractTarget(depth, self._intrinsics, joints,
+                                      self._X_BC_in.Eval(context),
+                                      extraction=self._extraction, cloud=self._cloud))
+
+    def _Target(self, context) -> ArmTarget:
+        return self._target_cache.Eval(context)
+
+    def _CalcTarget(self, context, output):
+        output.set_value(self._Target(context))
+
+    def _CalcCloud(self, context, output):
+        t = self._Target(context)
+        output.set_value(np.concatenate([t.forearm.p_B, t.upperarm.p_B]))
+
+    def _CalcNormals(self, context, output):
+        t = self._Target(context)
+        output.set_value(np.concatenate([t.forearm.n_B, t.upperarm.n_B]))
+
+    def _CalcJoints(self, context, output):
+        output.set_value(dict(self._Target(context).joints_B))

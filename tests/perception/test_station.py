@@ -135,3 +135,17 @@ def test_recorded_simulated_camera_replays_to_the_same_clouds(station_diagram, t
         np.testing.assert_array_equal(a.n_C, b.n_C)
         np.testing.assert_allclose(a.p_B, b.p_B, atol=1e-9)  # X_BC via the calibration file
     assert (live.forearm_mask == replayed.forearm_mask).all()
+
+
+def test_perception_feeds_the_registration_ports(station_diagram):
+    d = station_diagram
+    perc, ctx = d["perc"], d["ctx"]
+    pc = perc.GetMyContextFromRoot(ctx)
+    cloud = perc.GetOutputPort("target_cloud").Eval(pc)
+    normals = perc.GetOutputPort("target_normals").Eval(pc)
+    joints = perc.GetOutputPort("target_joints").Eval(pc)
+    target = perc.GetOutputPort("target").Eval(pc)
+    assert cloud.shape == normals.shape == (len(target.forearm.p_B) + len(target.upperarm.p_B), 3)
+    assert set(joints) == {"shoulder", "elbow", "wrist"}
+    # Outward: normals point up, away from the table (the camera looks down).
+    assert (normals[:, 2] > 0).mean() > 0.95
