@@ -111,3 +111,22 @@ def test_csv_header_is_checked(tmp_path):
                                np.arange(8.0).reshape(2, 4))
     with pytest.raises(DrakeUsError, match="header"):
         io.ReadCsv(path, ("x", "y", "z", "nx", "ny", "nz"))
+
+
+def test_load_atlas_refuses_incomplete_directories(tmp_path):
+    from drake_us.atlas.pipeline import LoadAtlas
+
+    with pytest.raises(DrakeUsError, match="does not exist"):
+        LoadAtlas(tmp_path / "nothing")
+    (tmp_path / "landmarks.json").write_text(json.dumps(
+        {"shoulder": [0, 0, 0], "elbow": [0.3, 0, 0], "wrist": [0.55, 0, 0]}))
+    with pytest.raises(DrakeUsError, match="skin.ply does not exist"):
+        LoadAtlas(tmp_path)
+    io.WriteSkinPly(tmp_path / "skin.ply", np.zeros((2, 3)), np.tile([0, 0, 1.0], (2, 1)))
+    with pytest.raises(DrakeUsError, match="has no vessels"):
+        LoadAtlas(tmp_path)
+    (tmp_path / "vessels").mkdir()
+    io.WriteCsv(tmp_path / "vessels" / "radial.csv", ("x", "y", "z", "radius"), np.ones((3, 4)))
+    io.WriteCsv(tmp_path / "trajectory.csv", ("x", "y", "z", "nx", "ny", "nz"), np.ones((2, 6)))
+    with pytest.raises(DrakeUsError, match="has 2 rows but the vessel centerlines have 3"):
+        LoadAtlas(tmp_path)
