@@ -11,8 +11,6 @@ known, ``X_BC`` (camera C in the robot base B). Three sources give the same fram
 - :class:`AzureKinectSource` reads a live Azure Kinect through the optional ``pyk4a`` package.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import json
 import logging
@@ -86,7 +84,7 @@ def SaveIntrinsics(path: "str | Path", intrinsics: CameraIntrinsics) -> None:
 
 
 def ReadDepthPng(path: "str | Path") -> np.ndarray:
-    """Reads a 16-bit depth PNG in millimetres (0 = invalid) -> (H, W) float32 metres, NaN invalid."""
+    """Reads a 16-bit depth PNG in mm (0 = invalid) -> (H, W) float32 metres, NaN invalid."""
     path = Path(path)
     if not path.is_file():
         raise DrakeUsError(f"The depth image {path} does not exist.")

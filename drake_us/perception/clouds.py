@@ -7,8 +7,6 @@ whatever the camera distance. Normals are fitted by Open3D (``estimate_normals``
 search, radius ``normal_radius_m``) and turned towards the camera (skin faces the camera).
 """
 
-from __future__ import annotations
-
 import dataclasses
 
 import numpy as np
@@ -32,7 +30,7 @@ class CloudConfig:
 
 @dataclasses.dataclass
 class SegmentCloud:
-    """One segment's cloud: p_C, n_C (N, 3) in camera C; p_B, n_B (N, 3) in base B or None; metres."""
+    """One segment's cloud: p_C, n_C (N, 3) in camera C; p_B, n_B (N, 3) in base B or None; m."""
 
     p_C: np.ndarray
     n_C: np.ndarray

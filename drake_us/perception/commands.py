@@ -1,4 +1,4 @@
-"""``drake-us extract-arm``: one RGB-D frame + joint pixels -> forearm/upper-arm masks and clouds."""
+"""``drake-us extract-arm``: one depth frame + joint pixels -> forearm/upper-arm masks, clouds."""
 
 from __future__ import annotations
 
@@ -30,27 +30,39 @@ def Register(subparsers) -> None:
                      help='joints_px.json: {"shoulder": [u, v], "elbow": [u, v], "wrist": [u, v]}')
     src.add_argument("--color", type=Path,
                      help="colour image aligned to depth; runs the configured detector")
-    p.add_argument("--detector", choices=("openpose", "medial-axis"), default="medial-axis",
-                   help="detector for --color: OpenPose (needs --openpose-*) or the detector-free "
-                        "medial-axis fallback (default)")
+    p.add_argument("--config", type=Path,
+                   help="perception YAML (extraction, cloud, detector; see "
+                        "drake_us/perception/config.py); the flags below override it")
+    p.add_argument("--detector", choices=("openpose", "medial-axis"),
+                   help="detector for --color (default: the config's, medial-axis)")
     p.add_argument("--openpose-prototxt", type=Path, help="OpenPose pose_deploy .prototxt")
     p.add_argument("--openpose-model", type=Path, help="OpenPose .caffemodel")
-    p.add_argument("--openpose-kind", choices=("COCO", "BODY_25"), default="COCO")
-    p.add_argument("--side", choices=("left", "right"), default="left", help="which arm")
-    p.add_argument("--mode", choices=("robust", "paper"), default="robust",
-                   help="robust: feature on height above the fitted table; paper: raw depth")
-    p.add_argument("--voxel-size", type=float, default=0.003, help="cloud voxel size, metres")
+    p.add_argument("--mode", choices=("robust", "paper"),
+                   help="robust (default): feature on height above the fitted table; "
+                        "paper: raw depth")
+    p.add_argument("--voxel-size", type=float, help="cloud voxel size, metres (default 0.003)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.set_defaults(func=_Run)
 
 
 def _Run(args: argparse.Namespace) -> int:
     from drake_us.perception.camera import LoadIntrinsics, ReadColor, ReadDepthPng
-    from drake_us.perception.clouds import CloudConfig, MaskCloud, WritePly
-    from drake_us.perception.extraction import ArmExtractionConfig, ExtractArm
-    from drake_us.perception.keypoints import (
-        LoadJointsJson, MedialAxisKeypoints, OpenPoseDetector)
+    from drake_us.perception.clouds import MaskCloud, WritePly
+    from drake_us.perception.config import LoadPerceptionConfig, MakeDetector
+    from drake_us.perception.extraction import ExtractArm
+    from drake_us.perception.keypoints import LoadJointsJson
 
+    config = LoadPerceptionConfig(args.config)
+    if args.mode is not None:
+        config.extraction.mode = args.mode
+    if args.voxel_size is not None:
+        config.cloud.voxel_size_m = args.voxel_size
+    if args.detector is not None:
+        config.detector.kind = args.detector
+    if args.openpose_prototxt is not None:
+        config.detector.openpose_prototxt = str(args.openpose_prototxt)
+    if args.openpose_model is not None:
+        config.detector.openpose_model = str(args.openpose_model)
     intrinsics = LoadIntrinsics(args.intrinsics)
     depth = ReadDepthPng(args.depth)
     intrinsics.CheckImage(depth, f"depth image {args.depth}")
@@ -61,26 +73,18 @@ def _Run(args: argparse.Namespace) -> int:
     else:
         color = ReadColor(args.color)
         intrinsics.CheckImage(color, f"colour image {args.color}")
-        if args.detector == "openpose":
-            if args.openpose_prototxt is None or args.openpose_model is None:
-                raise DrakeUsError("--detector openpose needs --openpose-prototxt and "
-                                   "--openpose-model.")
-            keypoints = OpenPoseDetector(args.openpose_prototxt, args.openpose_model,
-                                         model=args.openpose_kind, side=args.side).Detect(color)
-        else:
-            keypoints = MedialAxisKeypoints(intrinsics).Detect(depth)
-    joints = keypoints.Require()
-    result = ExtractArm(depth, intrinsics, joints, ArmExtractionConfig(mode=args.mode))
-    cloud_config = CloudConfig(voxel_size_m=args.voxel_size)
+        keypoints = MakeDetector(config.detector, intrinsics)(color, depth)
+    joints = keypoints.Require(config.detector.min_confidence if args.joints is None else 0.0)
+    result = ExtractArm(depth, intrinsics, joints, config.extraction)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise DrakeUsError(f"Cannot create the output folder {args.out}: {e.strerror}.") from None
-    summary = {"mode": args.mode, "joints_px": {n: [float(v) for v in p]
-                                                for n, p in joints.items()}}
+    summary = {"mode": config.extraction.mode,
+               "joints_px": {n: [float(v) for v in p] for n, p in joints.items()}}
     for name, mask in (("forearm", result.forearm_mask), ("upperarm", result.upperarm_mask)):
         cv2.imwrite(str(args.out / f"{name}_mask.png"), mask.astype(np.uint8) * 255)
-        cloud = MaskCloud(depth, intrinsics, mask, cloud_config)
+        cloud = MaskCloud(depth, intrinsics, mask, config.cloud)
         WritePly(args.out / f"{name}.ply", cloud.p_C, cloud.n_C)
         summary[name] = {"mask_pixels": int(mask.sum()), "cloud_points": len(cloud.p_C)}
     print(json.dumps(summary))

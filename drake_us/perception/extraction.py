@@ -16,8 +16,8 @@ L^{i-1} - (i-1) T_l)``.
 Thresholds. The authors' code compared plain depth differences, ``I(P_i) - I(P_{i-k}) > Delta``
 with ``Delta`` about 5 mm (forearm) and 9 mm (upper arm), and grew ``L`` by at most one pixel per
 seed. The squared form is used here with the threshold that makes the two tests agree at the
-line's seed depth ``I_0``: a step of exactly ``Delta`` from ``I_0`` gives ``(I_0 + Delta)^2 - I_0^2``,
-so ``T_d = 2 I_0 Delta + Delta^2`` (mm^2), per search line (about 9,500 mm^2 for 5 mm at 0.95 m).
+line's seed depth ``I_0``: a step of exactly ``Delta`` from ``I_0`` gives
+``(I_0 + Delta)^2 - I_0^2``, so ``T_d = 2 I_0 Delta + Delta^2`` (mm^2), per search line (about 9,500 mm^2 for 5 mm at 0.95 m).
 ``T_l`` = 1 pixel with seeds one pixel apart.
 
 Invalid depth (NaN, 0) neither stops nor triggers the walk: each line is forward-filled with its
@@ -52,8 +52,6 @@ corner is covered, and the forearm path starts ``wrist_extension_m`` before the 
 (the skin goes on past it). Those extra seeds count, in robust mode, where the seed itself is
 above the table, in paper mode within the arm's half width of the joint.
 """
-
-from __future__ import annotations
 
 import dataclasses
 import logging
@@ -90,7 +88,8 @@ class ArmExtractionConfig:
     # How far the forearm path continues past the elbow (and the upper arm's starts before it), m.
     elbow_extension_m: float = 0.03
     # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
-    # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees its end face).
+    # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees
+    # its end face).
     wrist_extension_m: float = 0.03
     # Robust mode: move a feature edge out to the largest depth jump within this many pixels.
     edge_refine_px: int = 48
@@ -116,7 +115,8 @@ class SegmentSearch:
     """What the search found on one segment.
 
     seeds_px: (n, 2) seed pixels (u, v) in search order; t_px: (n,) their position along the path
-    from the segment's first joint, pixels (negative before it); normal_px: (2,) unit normal of the path
+    from the segment's first joint, pixels (negative before it); normal_px: (2,) unit normal of
+    the path
     (side 0 runs along +normal, side 1 along -normal); half_width_px: (n, 2) seed->edge distance
     per side after both rules, pixels; edge_found: (n, 2) whether the feature (not the growth
     rule, image border or step limit) ended the line; kept: (n,) seeds used for the mask.
@@ -289,7 +289,8 @@ def _EdgeDistances(vals, inside, *, k, step_mm, rise_stops, floor_mm, refine_px=
         at_stop = stop & before_stop
         first_stop = np.take_along_axis(j, np.argmax(at_stop, -1)[..., None], -1)[..., 0]
         moved = np.where(jump, best, np.where(at_stop.any(-1), first_stop, e))
-        at_e = np.take_along_axis(drop & ~floor & ~rise, np.clip(e, 0, M - 1)[..., None], -1)[..., 0]
+        ec = np.clip(e, 0, M - 1)[..., None]
+        at_e = np.take_along_axis(drop & ~floor & ~rise, ec, -1)[..., 0]
         e = np.where(found & at_e & (e < M), np.maximum(e, moved), e)
     # An edge right after invalid samples: the true edge lies somewhere in that run.
     last_valid = np.take_along_axis(idx, np.clip(e - 1, 0, M - 1)[..., None], -1)[..., 0]

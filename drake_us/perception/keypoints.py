@@ -13,8 +13,6 @@ Every detector returns :class:`JointKeypoints`. Detectors:
   two-line fit to it, and the wider part is the upper arm.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import json
 from pathlib import Path
@@ -59,7 +57,8 @@ def DecodeHeatmaps(heatmaps: np.ndarray, channels: tuple, image_size: tuple, *,
     channels: heatmap index of (shoulder, elbow, wrist); image_size: (width, height) of the image
     the network saw (heatmap pixel centres map linearly onto it). Each peak is the heatmap's
     maximum refined by a parabola through the log of it and its two neighbours per axis
-    (exact for a Gaussian blob, the shape OpenPose's heatmaps are trained to); below ``threshold`` the joint is missed.
+    (exact for a Gaussian blob, the shape OpenPose's heatmaps are trained to); below
+    ``threshold`` the joint is missed.
     """
     heatmaps = np.asarray(heatmaps, dtype=np.float64)
     if heatmaps.ndim != 3 or max(channels) >= heatmaps.shape[0]:

@@ -7,13 +7,13 @@ the arm, a torso block at the shoulder, the hand beyond the wrist.
 
 Geometry, in table frame T (origin on the table top below the shoulder joint centre, +z up, +x
 from the shoulder towards the elbow, i.e. T = arm frame A): the upper arm and forearm are tapered
-cylinders joined by spheres at the shoulder and elbow; their axes sit ``(1 - sink_fraction) r`` above the table,
-so each segment is flattened where it rests (soft tissue), and the flank meets the table at an
+cylinders joined by spheres at the shoulder and elbow; their axes sit ``(1 - sink_fraction) r``
+above the table, so each segment is flattened where it rests (soft tissue), and the flank meets the table at an
 angle instead of a tangent. Surfaces are sampled densely (``sample_spacing_m``, finer than a
 pixel's footprint) and z-buffered into the image; the table top and the floor are intersected
 exactly per pixel. The forearm ends ``wrist_margin_m`` past the wrist with a flat cut (the hand is
-optional, labelled apart). Segment labels follow the elbow bisector plane, the same split the patient
-model's ``upperarm``/``forearm`` links use.
+optional, labelled apart). Segment labels follow the elbow bisector plane, the same split the
+patient model's ``upperarm``/``forearm`` links use.
 """
 
 from __future__ import annotations

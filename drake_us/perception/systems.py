@@ -1,4 +1,4 @@
-"""Drake shells of the perception stage: ``CameraSource``, ``SimulatedKeypoints``, ``ArmPerception``.
+"""The perception stage's Drake shells: ``CameraSource``, ``SimulatedKeypoints``, ``ArmPerception``.
 
 Each is a thin LeafSystem over the functional core. Nothing changes in attributes: random draws
 (depth noise, keypoint noise) are seeded by ``(seed, frame index)`` with the frame index

@@ -72,3 +72,28 @@ def test_color_runs_the_detector_free_fallback(frame_files, capsys):
             str(d / "intrinsics.json"), "--color", str(d / "color.png"), "--out", str(d / "o2")]
     assert main(args) == 0
     assert (d / "o2" / "forearm.ply").is_file()
+
+
+def test_config_file_and_overrides(frame_files, capsys):
+    d = frame_files
+    (d / "perception.yaml").write_text(
+        "extraction:\n  mode: paper\ncloud:\n  voxel_size_m: 0.005\n")
+    assert main(_Args(d, **{"--config": d / "perception.yaml"})) == 0
+    assert json.loads(capsys.readouterr().out)["mode"] == "paper"
+    assert main(_Args(d, **{"--config": d / "perception.yaml", "--mode": "robust",
+                            "--out": d / "o3"})) == 0
+    assert json.loads(capsys.readouterr().out)["mode"] == "robust"
+    (d / "bad.yaml").write_text("extraction:\n  no_such_field: 1\n")
+    assert "not valid" in _Error(_Args(d, **{"--config": d / "bad.yaml"}), capsys)
+
+
+def test_openpose_without_model_files_is_one_line(frame_files, capsys):
+    d = frame_files
+    cv2.imwrite(str(d / "color.png"), np.zeros((576, 640, 3), np.uint8))
+    args = ["extract-arm", "--depth", str(d / "depth.png"), "--intrinsics",
+            str(d / "intrinsics.json"), "--color", str(d / "color.png"), "--detector", "openpose",
+            "--out", str(d / "o4")]
+    assert "openpose" in _Error(args, capsys)
+    args += ["--openpose-prototxt", str(d / "missing.prototxt"), "--openpose-model",
+             str(d / "missing.caffemodel")]
+    assert "does not exist" in _Error(args, capsys)

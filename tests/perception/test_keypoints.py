@@ -40,7 +40,8 @@ def test_heatmap_decoding_misses_weak_joints():
 
 
 def test_simulated_detector_is_a_noise_model(bent_arm):
-    det = SimulatedKeypointDetector(bent_arm.intrinsics, SimulatedKeypointConfig(pixel_noise_px=2.0))
+    det = SimulatedKeypointDetector(bent_arm.intrinsics,
+                                    SimulatedKeypointConfig(pixel_noise_px=2.0))
     rng = np.random.default_rng(0)
     errs = []
     for _ in range(200):
@@ -72,3 +73,35 @@ def test_medial_axis_fallback_finds_the_bend(bent_arm):
     assert np.linalg.norm(j["elbow"] - bent_arm.joints_px["elbow"]) < 30
     assert np.linalg.norm(j["shoulder"] - bent_arm.joints_px["shoulder"]) < 40
     assert np.linalg.norm(j["wrist"] - bent_arm.joints_px["wrist"]) < 40
+
+
+class _FakeNet:
+    """Stands in for the Caffe network: records the blob, returns heatmaps at stride 8."""
+
+    def __init__(self, peaks_img, channels):
+        self.peaks_img, self.channels = peaks_img, channels
+
+    def setInput(self, blob):  # noqa: N802 (OpenCV's name)
+        self.blob = blob
+
+    def forward(self):
+        _, _, in_h, in_w = self.blob.shape
+        h, w = in_h // 8, in_w // 8
+        peaks = {c: ((v + 0.5) * h / self.H - 0.5, (u + 0.5) * w / self.W - 0.5)
+                 for c, (u, v) in zip(self.channels, self.peaks_img)}
+        return _Heatmaps(peaks, (h, w))[None]
+
+
+def test_openpose_detector_maps_heatmaps_back_to_image_pixels():
+    from drake_us.perception.keypoints import OpenPoseDetector
+
+    det = OpenPoseDetector.__new__(OpenPoseDetector)  # the network is the only thing faked
+    left = OPENPOSE_PARTS["COCO"]["left"]
+    truth = [(420.0, 250.0), (300.0, 260.0), (210.0, 360.0)]
+    net = _FakeNet(truth, left)
+    net.W, net.H = 640, 576
+    det._net, det._channels, det._input_height, det._threshold = net, left, 368, 0.1
+    kp = det.Detect(np.zeros((576, 640, 3), np.uint8))
+    assert net.blob.shape[2] == 368 and net.blob.shape[3] % 8 == 0
+    for name, uv in zip(("shoulder", "elbow", "wrist"), truth):
+        np.testing.assert_allclose(kp.pixels[name], uv, atol=1.0)

@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
 
