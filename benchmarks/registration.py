@@ -48,7 +48,7 @@ def RigidOnly(source, target, path, config):
     return SnapToSurface(q, pT, jT, config.probe.snap_neighbours)[0]
 
 
-def Cpd(source, target, path, config, *, n_src=1500, n_tgt=2500, beta_m=0.03, alpha=2.0):
+def Cpd(source, target, path, config, *, n_src=800, n_tgt=1500, beta_m=0.03, alpha=2.0):
     """pycpd non-rigid CPD after our initial alignment; returns the snapped path."""
     from pycpd import DeformableRegistration
 
@@ -64,7 +64,7 @@ def Cpd(source, target, path, config, *, n_src=1500, n_tgt=2500, beta_m=0.03, al
     X = pT[rng.permutation(len(pT))[:n_tgt]]
     unit = 0.01  # pycpd's kernel width and weights are in data units: work in centimetres
     reg = DeformableRegistration(X=X / unit, Y=Y / unit, alpha=alpha, beta=beta_m / unit, w=0.1,
-                                 max_iterations=80, tolerance=1e-5)
+                                 max_iterations=60, tolerance=1e-5)
     reg.register()
     d2 = ((q0[:, None, :] - Y[None]) ** 2).sum(axis=2) / unit ** 2
     G = np.exp(-d2 / (2 * (beta_m / unit) ** 2))

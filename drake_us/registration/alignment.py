@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
-from drake_us.registration.clouds import SEGMENTS, EstimateNormals, SegmentLabels, SplitPlane
+from drake_us.registration.clouds import (SEGMENTS, EstimateNormals, SegmentLabels, SplitPlane,
+                                          VoxelDown)
 from drake_us.registration.config import AlignmentConfig
 
 _log = logging.getLogger(__name__)
@@ -57,6 +58,25 @@ def _SurfaceAxes(p: np.ndarray, p_prox: np.ndarray, p_dist: np.ndarray) -> np.nd
         a3 = -a3
     a2 = np.cross(a3, a1)
     return np.stack([a1, a2, a3], axis=1)
+
+
+def _Core(p: np.ndarray, joints: dict, seg: str, config: AlignmentConfig,
+          exclusion_m: float | None = None) -> np.ndarray:
+    """The segment's points farther than elbow_exclusion_m from the elbow along its own axis.
+
+    The cut is perpendicular to the segment (an oblique cut, like the elbow's bisector plane of a
+    bent arm, would remove more of one side and tilt the PCA axes), then voxel-averaged.
+    """
+    e = joints["elbow"]
+    x = config.elbow_exclusion_m if exclusion_m is None else exclusion_m
+    if seg == "upperarm":
+        d = e - joints["shoulder"]
+        keep = (p - e) @ (d / np.linalg.norm(d)) < -x
+    else:
+        d = joints["wrist"] - e
+        keep = (p - e) @ (d / np.linalg.norm(d)) > x
+    core = p[keep] if keep.sum() >= 50 else p
+    return VoxelDown(core, config.axes_voxel_m)[0]
 
 
 def _Extents(p: np.ndarray, F: np.ndarray, percentile: float) -> np.ndarray:
@@ -118,7 +138,7 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
     """
     lab_S = SegmentLabels(p_S, joints_S)
     lab_T = SegmentLabels(p_T, joints_T)
-    out = {}
+    geo = {}
     for k, seg in enumerate(SEGMENTS):
         prox, dist = _SEGMENT_JOINTS[seg]
         s_pts = p_S[lab_S == k]
@@ -127,41 +147,56 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
             raise DrakeUsError(
                 f"the {seg} has too few points ({len(s_pts)} source, {len(t_pts)} target) between "
                 "its joints: check the joints and the cloud.")
-        F_S = _SurfaceAxes(s_pts, joints_S[prox], joints_S[dist])
-        F_T = _SurfaceAxes(t_pts, joints_T[prox], joints_T[dist])
+        # Axes and centroids from the segment's part away from the elbow (where the bent target
+        # and the straight source differ), on a coarse voxel grid so that the sampling density
+        # of either cloud does not tilt the axes.
+        s_core = _Core(s_pts, joints_S, seg, config)
+        t_core = _Core(t_pts, joints_T, seg, config)
+        F_S = _SurfaceAxes(s_core, joints_S[prox], joints_S[dist])
+        F_T = _SurfaceAxes(t_core, joints_T[prox], joints_T[dist])
         c_S = 0.5 * (joints_S[prox] + joints_S[dist])
         c_T = 0.5 * (joints_T[prox] + joints_T[dist])
+        m_S, m_T = s_core.mean(axis=0), t_core.mean(axis=0)
         if config.centre_across_from_surface:
             # Detected joints are off by about a centimetre; across the segment the surface
             # fixes the position better: overlay the one-sided segments' centroids across the
             # axis, keep the landmarks' overlay along it.
-            m_S, m_T = s_pts.mean(axis=0), t_pts.mean(axis=0)
             a_S, a_T = F_S[:, 0], F_T[:, 0]
             c_S = m_S + ((c_S - m_S) @ a_S) * a_S
             c_T = m_T + ((c_T - m_T) @ a_T) * a_T
         if config.scale_by_bounding_box:
-            s = _Extents(t_pts, F_T, config.extent_percentile) / _Extents(
-                s_pts, F_S, config.extent_percentile)
+            # Across the segment: extents of the cores. Along it: of the whole segment up to a
+            # cut through the elbow perpendicular to the segment (not the oblique bisector).
+            pct = config.extent_percentile
+            sc = _Extents(t_core, F_T, pct) / _Extents(s_core, F_S, pct)
+            sc[0] = (_Extents(_Core(t_pts, joints_T, seg, config, 0.0), F_T, pct)[0]
+                     / _Extents(_Core(s_pts, joints_S, seg, config, 0.0), F_S, pct)[0])
             if config.thin_axis_like_wide_axis:
-                s[2] = s[1]
-            s = np.clip(s, config.min_scale, config.max_scale)
+                sc[2] = sc[1]
+            sc = np.clip(sc, config.min_scale, config.max_scale)
         else:
-            s = np.ones(3)
-        L = F_T @ np.diag(s) @ F_S.T
+            sc = np.ones(3)
+        geo[seg] = dict(k=k, s_pts=s_pts, t_pts=t_pts, F_S=F_S, F_T=F_T, c_S=c_S, c_T=c_T,
+                        m_S=m_S, m_T=m_T, s=sc)
+    out = {}
+    for seg, g in geo.items():
+        F_S, F_T, sc = g["F_S"], g["F_T"], g["s"]
+        L = F_T @ np.diag(sc) @ F_S.T
         M = np.eye(4)
         M[:3, :3] = L
-        M[:3, 3] = c_T - L @ c_S
+        M[:3, 3] = g["c_T"] - L @ g["c_S"]
         if config.icp_iterations > 0:
+            t_pts = g["t_pts"]
             tree = cKDTree(t_pts)
-            tn = EstimateNormals(t_pts, 16, tree) if n_T is None else n_T[lab_T == k]
-            x = s_pts @ L.T + M[:3, 3]
+            tn = EstimateNormals(t_pts, 16, tree) if n_T is None else n_T[lab_T == g["k"]]
+            x = g["s_pts"] @ L.T + M[:3, 3]
             R, t = _RigidIcp(x, t_pts, tn, tree, config.icp_iterations, config.icp_max_distance_m)
             M2 = np.eye(4)
             M2[:3, :3] = R
             M2[:3, 3] = t
             M = M2 @ M
-        _log.debug("segment %s scales %s", seg, s)
-        out[seg] = SegmentAlignment(seg, M, s, F_S, F_T)
+        _log.debug("segment %s scales %s", seg, sc)
+        out[seg] = SegmentAlignment(seg, M, sc, F_S, F_T)
     return out
 
 

@@ -57,6 +57,12 @@ class AlignmentConfig:
     # Bounding-box extents are taken between these percentiles of the projected points (robust to
     # noise and stray points); 0/100 would be the plain bounding box.
     extent_percentile: float = 1.0
+    # Segment axes (PCA) and centroids ignore points closer than this (m) to the elbow's bisector
+    # plane, where a bent arm and the straight atlas differ most.
+    elbow_exclusion_m: float = 0.06
+    # ... and are computed on a voxel grid of this size (m), so that how densely either cloud is
+    # sampled where does not tilt the axes.
+    axes_voxel_m: float = 0.005
     # Place each segment across its axis by overlaying the centroids of the (one-sided) source and
     # target segment surfaces, and along it by the landmarks; False = landmarks only (the paper).
     centre_across_from_surface: bool = True
@@ -77,10 +83,10 @@ class NonRigidConfig:
 
     # Neighbours per point in the source's kNN graph, on which geodesic distances are taken.
     knn: int = 8
-    # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5;
-    # the paper's arm code used 20 (about 26 mm, ~42 nodes on the forearm). 8 with a 3 mm source
-    # voxel gives R ~ 30 mm.
-    node_radius_factor: float = 8.0
+    # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5
+    # (kept here: with the 3 mm source voxel, R ~ 17 mm, ~200 nodes on the one-sided arm); the
+    # paper's arm code used 20 (about 26 mm, ~42 nodes on the forearm). Converges for 5..20.
+    node_radius_factor: float = 5.0
     # A point is influenced by every node within weight_radius_factor x R (geodesic), with weight
     # (1 - (d / (weight_radius_factor R))^2)^3, normalised per point.
     weight_radius_factor: float = 2.0

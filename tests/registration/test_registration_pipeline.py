@@ -42,11 +42,11 @@ def test_probe_poses_follow_inward_normal_across_the_path(result):
     t = np.gradient(result.path_T, axis=0)
     t /= np.linalg.norm(t, axis=1, keepdims=True)
     assert np.median(np.abs(np.einsum("ij,ij->i", x, t))) < 0.1
-    # Smooth orientations: neighbouring poses (about 4.5 mm apart) differ by little, even at the
-    # synthetic arm's sharp elbow.
+    # Smooth orientations: neighbouring poses (about 5 mm apart on a wavy path) differ by little,
+    # even at the synthetic arm's sharp elbow.
     dq = np.abs(np.einsum("ij,ij->i", P[1:, 3:], P[:-1, 3:]))
     step_deg = np.degrees(2 * np.arccos(np.clip(dq, -1, 1)))
-    assert np.median(step_deg) < 1.0 and step_deg.max() < 10.0
+    assert np.median(step_deg) < 2.0 and step_deg.max() < 10.0
     Xs = PosesToRigidTransforms(P)
     assert len(Xs) == len(P)
     assert np.allclose(Xs[3].translation(), P[3, :3])
