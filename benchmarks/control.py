@@ -6,7 +6,9 @@ Writes ``DIR/force_log.csv`` (t, phase, force_N, target_N; one row per control t
 Drake's contact results) and prints one JSON line: controller_update_ms (median of timed updates
 of the controller system on live scan states), toppra_ms (toppra on the full scan path),
 realtime_factor (simulated / wall time of the whole closed loop), force_rms_N and force_max_err_N
-(scan phase), tangential_rms_mm, orientation_rms_deg. Timings on a shared machine are noisy.
+(scan phase), tangential_rms_mm, orientation_rms_deg, and station_in_contact_realtime_factor:
+the station alone (no controller, constant torque) stepping from a mid-scan state, the ceiling
+that the hydroelastic contact leaves for the closed loop. Timings on a shared machine are noisy.
 """
 
 from __future__ import annotations
@@ -51,6 +53,34 @@ def _TimeControllerUpdate(scan, logs, num: int = 2000) -> float:
     return float(np.median(times) * 1e3)
 
 
+def _StationInContactRealtimeFactor(scenario, scan, logs, duration_s: float = 0.5) -> float:
+    """Simulated/wall time of the bare station pressing on the arm (mid-scan state, held torque)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_us.station import MakeScanStation
+
+    rows = np.where(logs.phase == 2)[0]
+    k = rows[len(rows) // 2]
+    station = MakeScanStation(scenario)
+    builder = DiagramBuilder()
+    builder.AddSystem(station)
+    torque = builder.AddSystem(ConstantVectorSource(logs.torque[:, k]))
+    builder.Connect(torque.get_output_port(), station.GetInputPort("iiwa.torque"))
+    simulator = Simulator(builder.Build())
+    plant = station.GetSubsystemByName("plant")
+    context = simulator.get_mutable_context()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    iiwa = plant.GetModelInstanceByName("iiwa")
+    plant.SetPositions(plant_context, iiwa, logs.state[:7, k])
+    plant.SetVelocities(plant_context, iiwa, logs.state[7:, k])
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration_s)
+    return duration_s / (time.perf_counter() - start)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path)
@@ -75,6 +105,8 @@ def main(argv=None) -> int:
         "force_max_err_N": round(metrics.force_max_err_N, 4),
         "tangential_rms_mm": round(metrics.tangential_rms_m * 1e3, 4),
         "orientation_rms_deg": round(metrics.orientation_rms_deg, 4),
+        "station_in_contact_realtime_factor": round(
+            _StationInContactRealtimeFactor(scenario, scan, logs), 3),
         "sim_s": round(logs.sim_s, 2),
         "wall_s": round(logs.wall_s, 2),
     }))

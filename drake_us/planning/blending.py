@@ -9,7 +9,9 @@ keeps (position, velocity, acceleration) in its Context and passes them in.
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
+import weakref
 
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
@@ -31,6 +33,17 @@ class BlendingConfig:
     max_jerk_m_s3: float = 0.5
 
 
+# Blenders alive at interpreter exit (held by Drake systems) drop their ruckig objects first, so
+# nanobind does not report them as leaked.
+_LIVE_BLENDERS = weakref.WeakSet()
+
+
+@atexit.register
+def _ReleaseRuckig():
+    for blender in list(_LIVE_BLENDERS):
+        blender._otg = blender._input = blender._output = None
+
+
 class CorrectionBlender:
     """One ruckig step of an ``ndof``-dimensional offset toward a (possibly jumping) target."""
 
@@ -49,6 +62,7 @@ class CorrectionBlender:
         self._input.max_jerk = [config.max_jerk_m_s3] * ndof
         self._input.target_velocity = [0.0] * ndof
         self._input.target_acceleration = [0.0] * ndof
+        _LIVE_BLENDERS.add(self)
 
     def Step(self, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
              target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
