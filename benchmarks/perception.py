@@ -1,6 +1,10 @@
 """Perception figures: extraction time per 640 x 576 frame, and (``--station``) the mask IoU table
-over the volunteers at 120/140/160 deg in the simulated station, for both modes. Prints one JSON
-line. Timings are medians over repeats; on a shared machine they are noisy."""
+over the volunteers at 120/140/160 deg in the simulated station, for both modes, with the depth
+noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg off vertical. Prints one
+JSON line. Timings are medians over repeats; on a shared machine they are noisy.
+
+    .venv/bin/python benchmarks/perception.py --station --tilt-deg 30
+"""
 
 from __future__ import annotations
 
@@ -42,7 +46,7 @@ def _Timing(repeats: int) -> dict:
     return out
 
 
-def _Station() -> dict:
+def _Station(tilt_deg: float = 0.0) -> dict:
     from drake_us.atlas.anatomy import SUBJECT_IDS
     from drake_us.perception.simulation import RenderVolunteer
 
@@ -50,7 +54,8 @@ def _Station() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for subject in SUBJECT_IDS:
             for angle in (120, 140, 160):
-                frame = RenderVolunteer(subject, angle, f"{tmp}/{subject}_{angle}")
+                frame = RenderVolunteer(subject, angle, f"{tmp}/{subject}_{angle}",
+                                        camera_tilt_deg=tilt_deg)
                 half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"],
                                      frame.joints_px["shoulder"])
                 depth = DepthNoiseModel().Apply(frame.depth_m, np.random.default_rng(angle))
@@ -67,7 +72,8 @@ def _Station() -> dict:
     keys = [k for k in rows[0] if k not in ("subject", "elbow_deg")]
     summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),
                    "min": round(float(np.min([r[k] for r in rows])), 4)} for k in keys}
-    return {"station_iou_rows": rows, "station_iou_summary": summary}
+    tag = f"_tilt{tilt_deg:g}" if tilt_deg else ""
+    return {f"station{tag}_iou_rows": rows, f"station{tag}_iou_summary": summary}
 
 
 def main() -> None:
@@ -75,10 +81,15 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--station", action="store_true",
                         help="also render the volunteers in the station (about 2 minutes)")
+    parser.add_argument("--tilt-deg", type=float, default=None,
+                        help="with --station: also a table with the camera turned this far about "
+                             "the arm's long axis (30 = the brief's worst case)")
     args = parser.parse_args()
     out = {"frame": "640x576", **_Timing(args.repeats)}
     if args.station:
         out.update(_Station())
+        if args.tilt_deg:
+            out.update(_Station(args.tilt_deg))
     print(json.dumps(out))
 
 

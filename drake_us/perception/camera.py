@@ -13,15 +13,12 @@ known, ``X_BC`` (camera C in the robot base B). Three sources give the same fram
 
 import dataclasses
 import json
-import logging
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from drake_us.errors import DrakeUsError
-
-_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass

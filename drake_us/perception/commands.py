@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from drake_us.errors import DrakeUsError
-
-_log = logging.getLogger(__name__)
 
 
 def Register(subparsers) -> None:

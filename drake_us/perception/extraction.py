@@ -91,7 +91,8 @@ class ArmExtractionConfig:
     # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees
     # its end face).
     wrist_extension_m: float = 0.03
-    # Robust mode: move a feature edge out to the largest depth jump within this many pixels.
+    # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
+    # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
     # Robust mode: a sample this close to the table plane is table, metres.
     table_height_floor_m: float = 0.003
@@ -104,8 +105,6 @@ class ArmExtractionConfig:
     plane_score_points: int = 2000
     # Robust mode: fit the plane to every n-th pixel in both directions.
     plane_stride_px: int = 4
-    # Robust mode: ignore pixels within this many metres of the arm's joints when fitting.
-    plane_exclusion_m: float = 0.0
     # Seed for RANSAC so that results repeat.
     plane_seed: int = 0
 
@@ -116,8 +115,7 @@ class SegmentSearch:
 
     seeds_px: (n, 2) seed pixels (u, v) in search order; t_px: (n,) their position along the path
     from the segment's first joint, pixels (negative before it); normal_px: (2,) unit normal of
-    the path
-    (side 0 runs along +normal, side 1 along -normal); half_width_px: (n, 2) seed->edge distance
+    the path (side 0 runs along +normal, side 1 along -normal); half_width_px: (n, 2) seed->edge distance
     per side after both rules, pixels; edge_found: (n, 2) whether the feature (not the growth
     rule, image border or step limit) ended the line; kept: (n,) seeds used for the mask.
     """
@@ -463,6 +461,8 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         if m.sum() < min_px:
             raise DrakeUsError(f"No {name} found under the joints: the search found "
                                f"{int(m.sum())} pixels (is there an arm at those pixels?).")
+    _log.debug("extract-arm %s: %d forearm / %d upper-arm pixels, %.0f px per m", config.mode,
+               fore_mask.sum(), upper_mask.sum(), px_per_m)
     return ArmExtraction(forearm_mask=fore_mask, upperarm_mask=upper_mask, forearm=fore,
                          upperarm=upper, table_plane_C=plane, mode=config.mode)
 

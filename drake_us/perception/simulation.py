@@ -52,9 +52,27 @@ def StationIntrinsics(scenario) -> CameraIntrinsics:
                             cy=float(c.principal_point()[1]))
 
 
+def TiltCamera(X_BC, tilt_deg: float, axis_B=(0.0, 1.0, 0.0)):
+    """``X_BC`` turned by ``tilt_deg`` about ``axis_B`` through the point where its optical axis
+    meets the table top (z = 0 in B): the same view centre, seen from off vertical."""
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.common.eigen_geometry import AngleAxis
+
+    p, z = X_BC.translation(), X_BC.rotation().matrix()[:, 2]
+    target = p - (p[2] / z[2]) * z
+    R = RotationMatrix(AngleAxis(np.radians(tilt_deg), np.asarray(axis_B, float)
+                                 / np.linalg.norm(axis_B)))
+    X_TT = RigidTransform(R, target - R @ target)  # rotation about the line through target
+    return X_TT @ X_BC
+
+
 def RenderVolunteer(subject_id: str, elbow_deg: float, work_dir: "str | Path", *,
-                    scenario_name: str = "Sim") -> StationFrame:
-    """Renders volunteer ``subject_id`` at ``elbow_deg`` in the station; ideal depth."""
+                    scenario_name: str = "Sim", camera_tilt_deg: float = 0.0) -> StationFrame:
+    """Renders volunteer ``subject_id`` at ``elbow_deg`` in the station; ideal depth.
+
+    ``camera_tilt_deg`` turns the station's camera about the arm's long axis (world y, see the
+    scenario's X_WA) through its view centre, by writing a calibration file beside the model.
+    """
     from drake_us.atlas.anatomy import ArmModel, GetSubject
     from drake_us.paths import DEFAULT_SCENARIO_FILE
     from drake_us.scenario import LoadScenario
@@ -66,6 +84,14 @@ def RenderVolunteer(subject_id: str, elbow_deg: float, work_dir: "str | Path", *
     _EnsureObjNormals(work_dir)
     scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name=scenario_name)
     scenario.patient.model = str(sdf)
+    if camera_tilt_deg:
+        from drake_us.calibration import Calibration, LoadCalibration, SaveCalibration
+
+        nominal = LoadCalibration(scenario.ResolvePath(scenario.camera.calibration))
+        path = work_dir / "X_BC_tilted.yaml"
+        SaveCalibration(path, Calibration(X=TiltCamera(nominal.X, camera_tilt_deg), parent="B",
+                                          child="C", method=f"tilted {camera_tilt_deg:g} deg"))
+        scenario.camera.calibration = str(path)
     station = MakeScanStation(scenario, None)
     context = station.CreateDefaultContext()
     image = station.GetOutputPort("camera.depth_image").Eval(context)
