@@ -100,3 +100,19 @@ def test_bad_joints_and_depth(bent_arm):
         ExtractArm(np.full(bent_arm.depth_m.shape, np.nan), K, joints)
     with pytest.raises(DrakeUsError, match="intrinsics"):
         ExtractArm(bent_arm.depth_m[:-1], K, joints)
+
+
+def test_flank_meeting_the_table_without_a_jump():
+    """A half-sunk arm seen 30 deg off vertical: one flank runs down into the table with no depth
+    jump. The paper's depth feature walks on over the table there; the robust mode stops."""
+    from drake_us.perception.camera import DepthNoiseModel
+    from drake_us.perception.synthetic import RenderSyntheticArm, SyntheticArmScene
+
+    frame = RenderSyntheticArm(
+        SyntheticArmScene(elbow_deg=140, sink_fraction=1.0, camera_tilt_deg=30,
+                          camera_azimuth_deg=270), noise=DepthNoiseModel(),
+        rng=np.random.default_rng(5))
+    fore_r, upper_r, _ = _Ious(frame, "robust")
+    _, upper_p, _ = _Ious(frame, "paper")
+    assert fore_r > 0.9 and upper_r > 0.88
+    assert upper_p < 0.75

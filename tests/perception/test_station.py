@@ -149,3 +149,18 @@ def test_perception_feeds_the_registration_ports(station_diagram):
     assert set(joints) == {"shoulder", "elbow", "wrist"}
     # Outward: normals point up, away from the table (the camera looks down).
     assert (normals[:, 2] > 0).mean() > 0.95
+
+
+@pytest.mark.slow
+def test_all_volunteers_with_the_camera_30_deg_off_vertical(tmp_path):
+    from drake_us.perception.simulation import RenderVolunteer
+
+    ious = []
+    for subject in anatomy.SUBJECT_IDS:
+        for angle in (120, 140, 160):
+            frame = RenderVolunteer(subject, angle, tmp_path / f"{subject}_{angle}",
+                                    camera_tilt_deg=30.0)
+            ious.append(_Ious(frame, "robust", angle))
+    ious = np.array(ious)
+    assert ious.mean(axis=0).min() >= 0.94
+    assert ious.min() >= 0.90
