@@ -8,10 +8,15 @@ from drake_us.planning.blending import BlendingConfig, CorrectionBlender
 from drake_us.planning.timing import TimeJointPath, TimingConfig
 
 
+# Joint 1 turns by this much per metre of probe travel, so its speed measures the probe's.
+RAD_PER_M = 2.0
+
+
 def _Path(n=60):
     s = np.linspace(0.0, 1.0, n)
-    q = np.column_stack([0.3 * np.sin(2 * s + k) for k in range(7)])
     p = np.column_stack([0.2 * s, 0.02 * np.sin(6 * s), 0.1 + 0.0 * s])
+    arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    q = np.column_stack([RAD_PER_M * arc] + [0.3 * np.sin(2 * s + k) for k in range(6)])
     return q, p
 
 
@@ -31,11 +36,13 @@ def test_timing_respects_joint_and_probe_speed_limits():
     assert np.all(np.abs(qds) <= vmax * 1.02)
     qdd = np.diff(qds, axis=0) / np.diff(ts)[:, None]
     assert np.all(np.abs(qdd) <= np.radians(config.acceleration_limit_deg_s2) * 1.1)
-    # Probe speed: the path's tip positions, re-timed, move at most at the scan speed.
-    s_of_t = np.interp(qs[:, 0], q[:, 0], np.arange(len(q))) if np.all(np.diff(q[:, 0]) > 0) else None
+    # Probe speed along the path = joint 1 speed / RAD_PER_M: at most the scan speed, and
+    # reached (the limit binds: the path is otherwise slow in joint space).
+    probe_speed = np.abs(qds[:, 0]) / RAD_PER_M
+    assert probe_speed.max() <= config.scan_speed_m_s * 1.02
+    assert probe_speed.max() >= config.scan_speed_m_s * 0.95
     arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
     assert timed.duration >= arc[-1] / config.scan_speed_m_s * 0.98
-    assert s_of_t is None or np.all(np.isfinite(s_of_t))
     assert np.allclose(timed.q(0.0), q[0]) and np.allclose(timed.q(timed.duration), q[-1], atol=1e-6)
     assert np.allclose(timed.q_dot(0.0), 0.0) and np.allclose(timed.q_dot(timed.duration), 0.0)
 
