@@ -15,9 +15,11 @@ import time
 
 import numpy as np
 
+from drake_us.errors import DrakeUsError
 from drake_us.perception.camera import DepthNoiseModel
 from drake_us.perception.clouds import MaskCloud
 from drake_us.perception.extraction import ArmExtractionConfig, ElbowSideHalf, ExtractArm, MaskIoU
+from drake_us.perception.keypoints import MedialAxisKeypoints
 from drake_us.perception.synthetic import RenderSyntheticArm, SyntheticArmScene
 
 
@@ -68,10 +70,25 @@ def _Station(tilt_deg: float = 0.0) -> dict:
                             MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
                         row[f"{mode}_{noisy}_upperarm_half"] = round(
                             MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
+                # The detector-free fallback's joints instead of the true ones (robust, noisy).
+                try:
+                    kp = MedialAxisKeypoints(frame.intrinsics).Detect(depth).Require()
+                    r = ExtractArm(depth, frame.intrinsics, kp)
+                    row["medialaxis_elbow_error_px"] = round(
+                        float(np.linalg.norm(kp["elbow"] - frame.joints_px["elbow"])), 1)
+                    row["medialaxis_robust_noisy_forearm"] = round(
+                        MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
+                    row["medialaxis_robust_noisy_upperarm_half"] = round(
+                        MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
+                except DrakeUsError:
+                    row["medialaxis_elbow_error_px"] = float("nan")
+                    row["medialaxis_robust_noisy_forearm"] = 0.0
+                    row["medialaxis_robust_noisy_upperarm_half"] = 0.0
                 rows.append(row)
     keys = [k for k in rows[0] if k not in ("subject", "elbow_deg")]
-    summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),
-                   "min": round(float(np.min([r[k] for r in rows])), 4)} for k in keys}
+    summary = {k: {"mean": round(float(np.nanmean([r[k] for r in rows])), 4),
+                   "min": round(float(np.nanmin([r[k] for r in rows])), 4),
+                   "max": round(float(np.nanmax([r[k] for r in rows])), 4)} for k in keys}
     tag = f"_tilt{tilt_deg:g}" if tilt_deg else ""
     return {f"station{tag}_iou_rows": rows, f"station{tag}_iou_summary": summary}
 

@@ -202,6 +202,8 @@ class MedialAxisConfig:
     min_height_m: float = 0.012
     # Pixels higher than this are not arm (a torso, a bottle), metres.
     max_height_m: float = 0.14
+    # Pixels whose height changes faster than this per pixel are walls, not arm top, metres.
+    max_slope_m_per_px: float = 0.0025
     # The elbow is searched at least this fraction of the axis length away from either end.
     end_fraction: float = 0.15
 
@@ -229,23 +231,41 @@ class MedialAxisKeypoints:
         h = BackProject(depth, self._intrinsics) @ plane[:3] + plane[3]
         c = self._config
         blob = (h > c.min_height_m) & (h < c.max_height_m)
+        # Walls (a torso's, a box's side seen by a tilted camera) are steep everywhere; an arm
+        # only at its rim. Dropping steep pixels parts the arm from whatever it touches.
+        gy, gx = np.gradient(np.nan_to_num(h, nan=0.0))
+        blob &= np.hypot(gx, gy) < c.max_slope_m_per_px
         blob = cv2.morphologyEx(blob.astype(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
         n, comp = cv2.connectedComponents(blob)
         if n < 2:
             raise DrakeUsError("No object above the table to find an arm in.")
         sizes = np.bincount(comp.ravel())[1:]
-        arm = comp == (1 + int(np.argmax(sizes)))
-        arm = ndimage.binary_fill_holes(arm)
-        skel = skeletonize(arm)
-        pts = np.argwhere(skel)  # (row, col)
-        if len(pts) < 10:
-            raise DrakeUsError("The object above the table is too small to be an arm.")
-        path = _LongestPath(pts).astype(np.float64)
+        # The arm is the longest of the few largest objects (boxes and bottles are compact):
+        # compare the longest skeleton paths of the four largest.
+        best = None
+        for label in 1 + np.argsort(sizes)[::-1][:4]:
+            if sizes[label - 1] < 0.1 * sizes.max():
+                break
+            region = ndimage.binary_fill_holes(comp == label)
+            pts = np.argwhere(skeletonize(region))  # (row, col)
+            if len(pts) < 10:
+                continue
+            candidate = _LongestPath(pts).astype(np.float64)
+            if best is None or len(candidate) > len(best[1]):
+                best = (region, candidate)
+        if best is None:
+            raise DrakeUsError("The objects above the table are too small to be an arm.")
+        arm, path = best
         if len(path) < 20:
             raise DrakeUsError("The object above the table is too short to be a bent arm.")
-        k = _BestBend(path, max(5, int(c.end_fraction * len(path))))
         dist = ndimage.distance_transform_edt(arm)
         width = dist[path[:, 0].astype(int), path[:, 1].astype(int)]
+        # The skeleton's last half-width at each end forks towards the blob's corners (and bends
+        # where an occluder cuts the blob): leave it out of the line fit.
+        trim = int(np.median(width))
+        core = slice(trim, len(path) - trim) if len(path) > 4 * trim + 20 else slice(None)
+        k = core.start or 0
+        k += _BestBend(path[core], max(5, int(c.end_fraction * len(path[core]))))
         # The upper arm is the wider segment (its end may be cut by the torso or an occluder,
         # so compare the segments, not the ends).
         if np.median(width[:k]) > np.median(width[k:]):

@@ -105,3 +105,9 @@ def test_openpose_detector_maps_heatmaps_back_to_image_pixels():
     assert net.blob.shape[2] == 368 and net.blob.shape[3] % 8 == 0
     for name, uv in zip(("shoulder", "elbow", "wrist"), truth):
         np.testing.assert_allclose(kp.pixels[name], uv, atol=1.0)
+
+
+def test_medial_axis_fallback_in_a_cluttered_tilted_room(cluttered_arm):
+    j = MedialAxisKeypoints(cluttered_arm.intrinsics).Detect(cluttered_arm.depth_m).Require()
+    for name in ("shoulder", "elbow", "wrist"):
+        assert np.linalg.norm(j[name] - cluttered_arm.joints_px[name]) < 30, name
