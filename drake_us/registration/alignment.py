@@ -200,6 +200,63 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
     return out
 
 
+def RefineElbowAlongAxes(alignments: dict[str, SegmentAlignment], p_S: np.ndarray,
+                         joints_S: dict, tree_T: cKDTree, config: AlignmentConfig
+                         ) -> dict[str, SegmentAlignment]:
+    """Slides each segment along its own target axis so that the bent elbow fits the surface.
+
+    The landmark overlay places the segments along their axes by the detected joints, which are
+    off by about a centimetre; where the arm bends, such a slide shows as a misfit of the elbow
+    region's surface. Searches a grid of slides (coarse, then fine around the best) of the upper
+    arm and forearm maps along their axes, scoring the mean clipped distance of the source's
+    elbow region (within elbow_search_region_m of the elbow, mapped with the fillet) to the
+    target. Returns updated copies; a straight target or a zero range leaves them unchanged.
+    """
+    half = config.elbow_search_m
+    if half <= 0:
+        return alignments
+    Mu, Mf = alignments["upperarm"].M, alignments["forearm"].M
+    d = joints_S["wrist"] - joints_S["shoulder"]
+    d /= np.linalg.norm(d)
+    a_u = Mu[:3, :3] @ d
+    a_f = Mf[:3, :3] @ d
+    a_u /= np.linalg.norm(a_u)
+    a_f /= np.linalg.norm(a_f)
+    if abs(a_u @ a_f) > np.cos(np.deg2rad(config.elbow_search_min_bend_deg)):
+        return alignments  # nearly straight: a slide hardly changes the fit, noise would decide
+    sigma = (p_S - joints_S["elbow"]) @ d
+    pts = p_S[np.abs(sigma) < config.elbow_search_region_m]
+    if len(pts) < 100:
+        return alignments
+    clip = 0.01
+
+    def Score(du, df):
+        Mu2, Mf2 = Mu.copy(), Mf.copy()
+        Mu2[:3, 3] += du * a_u
+        Mf2[:3, 3] += df * a_f
+        q = _FilletMap(pts, joints_S, Mu2, Mf2, config.elbow_bend_radius_m)
+        if q is None:
+            q = np.where((((pts - joints_S["elbow"]) @ d) <= 0)[:, None],
+                         pts @ Mu2[:3, :3].T + Mu2[:3, 3], pts @ Mf2[:3, :3].T + Mf2[:3, 3])
+        dist, _ = tree_T.query(q, distance_upper_bound=clip)
+        return float(np.mean(np.minimum(dist, clip)))
+
+    best = (0.0, 0.0)
+    for step, span in ((half / 2, half), (half / 8, half / 4)):
+        grid = np.arange(-span, span + 1e-12, step)
+        cands = [(best[0] + x, best[1] + y) for x in grid for y in grid]
+        scores = [Score(*c) for c in cands]
+        best = cands[int(np.argmin(scores))]
+    out = {}
+    for seg, shift, a in (("upperarm", best[0], a_u), ("forearm", best[1], a_f)):
+        al = alignments[seg]
+        M = al.M.copy()
+        M[:3, 3] += shift * a
+        out[seg] = SegmentAlignment(seg, M, al.scales, al.F_S, al.F_T)
+    _log.debug("elbow slides %.1f mm (upper arm), %.1f mm (forearm)", best[0] * 1e3, best[1] * 1e3)
+    return out
+
+
 def _Rotate(v: np.ndarray, k: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Rodrigues: rotates rows of v (N, 3) about unit axis k by angle (N,)."""
     c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]

@@ -54,6 +54,15 @@ class AlignmentConfig:
     # to both segment axes instead (soft tissue rounds the flexed elbow; about the forearm's
     # thickness); 0 = blend skinning only.
     elbow_bend_radius_m: float = 0.06
+    # After the landmark overlay each segment is slid along its axis by up to this much (m) to fit
+    # the bent elbow to the surface (the detected elbow is off by about a centimetre along the
+    # arm, which a smooth deformation cannot tell from sliding); 0 disables.
+    elbow_search_m: float = 0.016
+    # ... scoring the source surface within this distance (m) of the elbow ...
+    elbow_search_region_m: float = 0.10
+    # ... and only where the segments bend by at least this angle (deg); on a nearly straight arm
+    # the slide is not observable (and matters little).
+    elbow_search_min_bend_deg: float = 30.0
     # Bounding-box extents are taken between these percentiles of the projected points (robust to
     # noise and stray points); 0/100 would be the plain bounding box.
     extent_percentile: float = 1.0
@@ -108,7 +117,7 @@ class NonRigidConfig:
     # At most this many rounds of nu.
     max_rounds: int = 8
     # L-BFGS iterations per round, at most.
-    max_iterations: int = 40
+    max_iterations: int = 25
     # L-BFGS memory (Fast_RNRR: 5).
     lbfgs_memory: int = 5
     # Backtracking line search: at most this many halvings before the step is refused.

@@ -17,7 +17,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
-from drake_us.registration.alignment import AlignSegments, ApplyAlignment, SegmentAlignment
+from drake_us.registration.alignment import (AlignSegments, ApplyAlignment, RefineElbowAlongAxes,
+                                             SegmentAlignment)
 from drake_us.registration.clouds import (CheckCloud, CheckJoints, ClosestPointOnJointLine,
                                           EstimateNormals, LocalPlanes, VoxelDown)
 from drake_us.registration.config import RegistrationConfig
@@ -113,7 +114,9 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     path = CheckPath(path_S)
     pS, nS, jS = PrepareSource(source, config)
     pT, nT, jT = PrepareTarget(target, config)
+    tree = cKDTree(pT)
     alignments = AlignSegments(pS, jS, pT, jT, config.alignment, n_T=nT)
+    alignments = RefineElbowAlongAxes(alignments, pS, jS, tree, config.alignment)
     # The path rides along as extra graph vertices that take no part in the alignment term.
     topo = np.concatenate([pS, path])
     _, pn = LocalPlanes(pS, path, 16)
@@ -125,7 +128,6 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     data_mask[: len(pS)] = True
     nr = RegisterNonRigid(v, topo, pT, config.nonrigid, data_mask=data_mask, v_normals=vn,
                           target_normals=nT)
-    tree = cKDTree(pT)
     k = config.probe.snap_neighbours
     path_def = nr.deformed[len(pS):] if np.all(np.isfinite(nr.deformed)) else v[len(pS):]
     q, n = SnapToSurface(path_def, pT, jT, k, tree)
