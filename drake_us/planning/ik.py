@@ -33,9 +33,9 @@ class IkConfig:
     """Tolerances and margins of the path IK."""
 
     # Probe-tip position tolerance, m.
-    position_tolerance_m: float = 2e-4
+    position_tolerance_m: float = 2e-5
     # Probe orientation tolerance, rad.
-    orientation_tolerance_rad: float = 2e-3
+    orientation_tolerance_rad: float = 2e-4
     # Distance kept from every joint limit, rad.
     joint_margin_rad: float = 0.087
     # Minimum distance of the arm's links from the table and the patient, m.

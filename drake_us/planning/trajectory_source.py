@@ -99,12 +99,17 @@ class ScanTrajectorySource(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
         self._tables = {name: _Table(getattr(plan, name), period_s)
                          for name in ("approach", "scan", "home", "home_from_hover")}
-        self._R_hover = plan.X_WP_hover.rotation().matrix()
-        self._p_hover = plan.X_WP_hover.translation()
-        self._R_lift = plan.X_WP_lift.rotation().matrix()
-        self._p_lift = plan.X_WP_lift.translation()
+        # Hover and lift poses as the arm reaches them (FK of their IK solutions), so that the
+        # straight descend/lift-off lines join the joint-space segments without a step.
+        X_hover = plan.approach.poses.GetPose(plan.approach.duration)
+        self._R_hover = X_hover.rotation().matrix()
+        self._p_hover = X_hover.translation()
+        X_lift = plan.home.poses.GetPose(0.0)
+        self._R_lift = X_lift.rotation().matrix()
+        self._p_lift = X_lift.translation()
         X_end = plan.scan.poses.GetPose(plan.scan.duration)
         self._p_scan_end = X_end.translation()
+        self._lift_vector = self._p_lift - self._p_scan_end
         self._buffer = np.zeros(cmd.SIZE)
         self.DeclareInitializationDiscreteUpdateEvent(self._Initialize)
 
@@ -160,8 +165,8 @@ class ScanTrajectorySource(LeafSystem):
                 self._Line(out, R, p0, R[:, 2], d, v, plan.q_hover, phase)
             else:
                 R = self._R_lift
-                dist = c.liftoff_distance_m
-                self._Line(out, R, self._p_scan_end, -R[:, 2], dist * s,
+                dist = float(np.linalg.norm(self._lift_vector))
+                self._Line(out, R, self._p_scan_end, self._lift_vector / dist, dist * s,
                            dist * ds / c.liftoff_duration_s, plan.q_scan[-1], phase, offset)
         elif phase == Phase.HOME:
             self._Segment(out, "home_from_hover" if x[_ABORTED] > 0.5 else "home", tau, phase, 0.0)

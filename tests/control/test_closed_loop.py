@@ -15,6 +15,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from drake_us.control.evaluation import CollectLogs, MeasureScan, SimulateScan
 from drake_us.control.robot_model import MakeRobotModel
 from drake_us.control.safety import Mode, Reason, SafetyConfig
+from drake_us.control.supervisor_system import Interventions
 from drake_us.planning.command import Phase
 from drake_us.planning.ik import PathIk
 from drake_us.planning.path import PlaceholderArmTopPath
@@ -124,6 +125,8 @@ def test_estop_stops_within_10ms():
     assert np.max(speed[after]) < 1e-3
     k = np.argmax(logs.status[0] == Mode.STOPPED)
     assert logs.status[1, k] == Reason.ESTOP and logs.t[k] <= t_e + 0.0015
+    ((t_logged, mode, reason),) = Interventions(logs.t, logs.status)
+    assert mode == "stopped" and reason == "e-stop pressed" and abs(t_logged - t_e) <= 0.0015
 
 
 def test_stale_state_holds_the_robot():

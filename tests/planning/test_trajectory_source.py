@@ -68,3 +68,24 @@ def test_phases_and_smoothed_5cm_correction_jump(plan):
     assert np.abs(v).max() <= limits.max_velocity_m_s * 1.05
     assert np.abs(a).max() <= limits.max_acceleration_m_s2 * 1.1
     assert np.abs(j).max() <= limits.max_jerk_m_s3 * 1.2
+
+
+def test_no_contact_lifts_off_and_goes_home(plan):
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ScanTrajectorySource(plan))
+    nothing = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(nothing.get_output_port(), source.GetInputPort("probe_wrench"))
+    log = LogVectorOutput(source.get_command_output_port(), builder, 0.001)
+    simulator = Simulator(builder.Build())
+    c = plan.config
+    simulator.AdvanceTo(plan.approach.duration + c.max_descend_m / c.descend_speed_m_s
+                        + c.liftoff_duration_s + plan.home_from_hover.duration + 0.5)
+    data = log.FindLog(simulator.get_context()).data()
+    phases = data[cmd.PHASE]
+    seen = [int(p) for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert seen == [Phase.APPROACH, Phase.DESCEND, Phase.LIFTOFF, Phase.HOME, Phase.DONE]
+    assert not np.any(data[cmd.TARGET_FORCE] > 0)
+    # Back at home, at rest, and the command never jumped.
+    assert np.allclose(data[cmd.Q_REF, -1], plan.q_home, atol=1e-6)
+    steps = np.linalg.norm(np.diff(data[cmd.P_WPD], axis=1), axis=0)
+    assert steps.max() < 0.2 * 0.001   # < 0.2 m/s anywhere
