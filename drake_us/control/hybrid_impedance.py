@@ -124,6 +124,8 @@ class HybridImpedanceLaw:
         self._n = len(self._tau_max)
         self._reg6 = 1e-9 * np.eye(6)
         self._two_zeta = 2.0 * c.damping_ratio
+        self._k_cap = (0.2 / c.period_s) ** 2     # omega * dt <= 0.2
+        self._d_cap = 0.4 / c.period_s            # D * dt / Lambda <= 0.4
         self._eye_n = np.eye(self._n)
 
     def Update(self, *, q: np.ndarray, v: np.ndarray, R_WP: np.ndarray, p_WP: np.ndarray,
@@ -163,8 +165,18 @@ class HybridImpedanceLaw:
         sqrtK = self._sqrtK if compliant_beam else self._sqrtK_stiff
         Minv = np.linalg.inv(M)
         MinvJt = Minv @ J.T
-        Lambda = np.linalg.inv(J @ MinvJt + self._reg6)
-        D = self._two_zeta * sqrtK * np.sqrt(np.abs(Lambda.diagonal()))
+        Lambda_inv = J @ MinvJt + self._reg6
+        Lambda = np.linalg.inv(Lambda_inv)
+        lam = np.abs(Lambda.diagonal())
+        D = self._two_zeta * sqrtK * np.sqrt(lam)
+        # A sampled loop (one period of delay) stays stable only while omega*dt and D*dt/m are
+        # small, m the inertia an axis's own force meets (1 / diag(Lambda^-1), which the other
+        # axes' coupling makes lighter than diag(Lambda)). On light axes at slow rates the gains
+        # are capped to that (at 1 kHz with the default gains they hardly ever bind).
+        m = 1.0 / Lambda_inv.diagonal()
+        if (K > self._k_cap * m).any() or (D > self._d_cap * m).any():
+            K = np.minimum(K, self._k_cap * m)
+            D = np.minimum(D, self._d_cap * m)
         F = K * e + D * (Vd - V)
         offset = force_offset_m
         if force_mode and not was_force_mode:

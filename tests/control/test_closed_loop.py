@@ -197,3 +197,18 @@ def test_full_path_on_the_arm_meets_acceptance():
     assert metrics.force_rms_N <= 0.5 and metrics.force_max_err_N <= 2.0
     assert metrics.tangential_rms_m <= 1e-3 and metrics.orientation_rms_deg <= 1.0
     assert np.all(logs.status[0] == Mode.NOMINAL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("period_s", [0.002, 0.01])
+def test_slower_control_rates_stay_stable(period_s):
+    from drake_us.control.hybrid_impedance import ImpedanceConfig
+
+    scenario = _Scenario()
+    plan = _ShortPlan(scenario)
+    logs, _ = SimulateScan(scenario, plan, impedance=ImpedanceConfig(period_s=period_s),
+                           end_time_s=6.0)
+    assert np.all(logs.status[0] == Mode.NOMINAL)
+    metrics = MeasureScan(scenario, logs)
+    assert metrics.scan_ticks > 0
+    assert metrics.force_rms_N <= 0.5 and metrics.force_max_err_N <= 2.0
