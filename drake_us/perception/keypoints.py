@@ -10,7 +10,7 @@ Every detector returns :class:`JointKeypoints`. Detectors:
 - :func:`LoadJointsJson`: recorded keypoints ``{"shoulder": [u, v], "elbow": ..., "wrist": ...}``;
 - :class:`MedialAxisKeypoints`: detector-free: the arm is the largest blob above the table; its
   medial axis (skeleton) runs wrist to shoulder, the elbow is the break point of the best
-  two-line fit to it, and the wider part is the upper arm.
+  two-line fit to it, and the thicker part is the upper arm.
 """
 
 import dataclasses
@@ -212,8 +212,8 @@ class MedialAxisKeypoints:
     """Elbow at the bend of the depth-segmented arm's medial axis; ends = wrist and shoulder.
 
     The arm is the largest object on the table within the height band; its skeleton's longest
-    path is the medial axis; the elbow is where two straight lines fit the axis best; the wider
-    of the two parts is the upper arm. The axis ends lie about one radius inside the blob's
+    path is the medial axis; the elbow is where two straight lines fit the axis best; the thicker
+    (higher above the table) of the two parts is the upper arm. The axis ends lie about one radius inside the blob's
     ends. Confidence: 0.5 for every joint (a heuristic, not a detector).
     """
 
@@ -233,8 +233,10 @@ class MedialAxisKeypoints:
         blob = (h > c.min_height_m) & (h < c.max_height_m)
         # Walls (a torso's, a box's side seen by a tilted camera) are steep everywhere; an arm
         # only at its rim. Dropping steep pixels parts the arm from whatever it touches.
-        gy, gx = np.gradient(np.nan_to_num(h, nan=0.0))
-        blob &= np.hypot(gx, gy) < c.max_slope_m_per_px
+        gy, gx = np.gradient(h)
+        with np.errstate(invalid="ignore"):
+            blob &= ~(np.hypot(gx, gy) > c.max_slope_m_per_px)  # NaN (dropout) is no wall
+        blob = ndimage.binary_fill_holes(blob)
         blob = cv2.morphologyEx(blob.astype(np.uint8), cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
         n, comp = cv2.connectedComponents(blob)
         if n < 2:
@@ -266,9 +268,11 @@ class MedialAxisKeypoints:
         core = slice(trim, len(path) - trim) if len(path) > 4 * trim + 20 else slice(None)
         k = core.start or 0
         k += _BestBend(path[core], max(5, int(c.end_fraction * len(path[core]))))
-        # The upper arm is the wider segment (its end may be cut by the torso or an occluder,
-        # so compare the segments, not the ends).
-        if np.median(width[:k]) > np.median(width[k:]):
+        # The upper arm is the thicker segment: compare the median skin height along each part
+        # (not the widths, which dropout and occluders eat into, nor the ends, which a torso or
+        # an occluder may cut).
+        top = h[path[:, 0].astype(int), path[:, 1].astype(int)]
+        if np.nanmedian(top[:k]) > np.nanmedian(top[k:]):
             path, k = path[::-1], len(path) - 1 - k
         wrist, elbow, shoulder = path[0], path[k], path[-1]
         uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
