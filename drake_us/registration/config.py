@@ -27,8 +27,9 @@ class InputConfig:
     # Voxel size (m) the target is reduced to for nearest-point queries; 0 keeps every point.
     target_voxel_m: float = 0.0015
     # Direction in the source frame that faced the camera when the source was imaged. For the
-    # atlas this is frame A's +z (the arm lies palm up on the table, camera above); only its sign
-    # relative to the surface's own PCA axes is used, the roll itself comes from the surface.
+    # atlas this is frame A's +z (the arm lies palm up on the table, camera above). It only picks
+    # the source's camera-facing half; the roll of either arm about its axis comes from its
+    # surface (PCA axes, signed by the side that bulges towards the camera).
     source_up: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 1.0])
     # Source points whose outward normal makes more than this angle (deg) with ``source_up`` are
     # dropped: the target is one-sided (what the camera sees), so the source is made one-sided too.
@@ -66,8 +67,9 @@ class AlignmentConfig:
     # Bounding-box extents are taken between these percentiles of the projected points (robust to
     # noise and stray points); 0/100 would be the plain bounding box.
     extent_percentile: float = 1.0
-    # Segment axes (PCA) and centroids ignore points closer than this (m) to the elbow's bisector
-    # plane, where a bent arm and the straight atlas differ most.
+    # Segment axes (PCA), centroids and cross-section extents ignore points closer than this (m)
+    # to the elbow along the segment's axis (a perpendicular cut), where a bent arm and the
+    # straight atlas differ most.
     elbow_exclusion_m: float = 0.06
     # ... and are computed on a voxel grid of this size (m), so that how densely either cloud is
     # sampled where does not tilt the axes.

@@ -1,9 +1,9 @@
 """Registration cases on the anatomical volunteers (issue 5's acceptance) and the atlas path.
 
 Source: the atlas (atlas_source.py: V1 straight, full skin with normals, exact joints, the paper's
-path). Target: a volunteer at an elbow angle, only the skin
-that faces the camera above (normal with +z component), 1 mm Gaussian noise, joints moved by
-1 cm in random directions. Truth: the same construction on the target's own skin and vessels.
+path). Target: a volunteer at an elbow angle, only the skin that faces the camera above (normal
+with a +z component), 20 000 points with 1 mm Gaussian noise, each joint moved by 1 cm in a
+random direction. Truth: the same construction on the target's own skin and vessels.
 Cross-track error: distance of each transferred point to the true trajectory polyline, which is
 extended 3 cm beyond its ends along its end tangents so that only the across-track part counts.
 """
@@ -13,7 +13,8 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
-from drake_us.registration.atlas_source import AtlasSource, ArmModelOf, SkinTrajectory  # noqa: F401
+
+from drake_us.registration.atlas_source import AtlasSource, ArmModelOf, SkinTrajectory
 from drake_us.registration.clouds import DistanceToPolyline
 from drake_us.registration.register import ArmCloud
 
@@ -35,6 +36,9 @@ def CrossTrack(points: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return DistanceToPolyline(points, ExtendedPolyline(truth))
 
 
+__all__ = ["AtlasSource", "Case", "CrossTrack", "ExtendedPolyline", "MakeCase"]
+
+
 @dc.dataclass
 class Case:
     subject: str
@@ -51,7 +55,8 @@ def MakeCase(subject: str, elbow_deg: float, *, seed: int = 0, num_points: int =
     p, n = m.SampleSkin(1.5e-3)
     vis = n[:, 2] > 0.0
     p = p[vis]
-    p = p[rng.permutation(len(p))[:num_points]] + rng.normal(0.0, noise_m, (min(num_points, len(p)), 3))
+    p = p[rng.permutation(len(p))[:num_points]]
+    p = p + rng.normal(0.0, noise_m, p.shape)
     joints = {}
     for k, v in m.landmarks_A.items():
         d = rng.normal(size=3)

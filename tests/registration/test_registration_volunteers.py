@@ -1,6 +1,5 @@
 """Issue 5's acceptance on the anatomical volunteers (drake_us.registration.evaluation)."""
 
-import numpy as np
 import pytest
 
 from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
