@@ -21,6 +21,9 @@ class InputConfig:
     min_points: int = 100
     # A joint farther than this from every point of its cloud is refused (a detection far off).
     max_joint_distance_m: float = 0.10
+    # Path points farther than this (m) from the source's camera-facing surface are refused (a
+    # path in another frame, or on the far side of the arm).
+    max_path_distance_m: float = 0.02
     # Voxel size (m) the source is reduced to before the deformation graph is built; the source's
     # mean kNN edge length is then about this, which fixes the node radius (see NonRigidConfig).
     source_voxel_m: float = 0.003

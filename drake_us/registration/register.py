@@ -113,6 +113,12 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     t0 = time.perf_counter()
     path = CheckPath(path_S)
     pS, nS, jS = PrepareSource(source, config)
+    d_path, _ = cKDTree(pS).query(path)
+    if d_path.max() > config.input.max_path_distance_m:
+        raise DrakeUsError(
+            f"path point {int(d_path.argmax())} is {d_path.max() * 1e3:.0f} mm from the source's "
+            f"camera-facing surface (limit {config.input.max_path_distance_m * 1e3:.0f} mm): the "
+            "path must lie on the source surface, in its frame.")
     pT, nT, jT = PrepareTarget(target, config)
     tree = cKDTree(pT)
     alignments = AlignSegments(pS, jS, pT, jT, config.alignment, n_T=nT)

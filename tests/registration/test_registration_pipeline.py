@@ -69,7 +69,8 @@ def test_probe_poses_refuse_a_single_point():
         ProbePoses(np.zeros((1, 3)), np.array([[0, 0, 1.0]]), 0.01)
 
 
-@pytest.mark.parametrize("what", ["empty", "nan", "few", "missing_joint", "far_joint", "path"])
+@pytest.mark.parametrize("what", ["empty", "nan", "few", "missing_joint", "far_joint", "path",
+                                  "path_off_surface"])
 def test_bad_input_is_one_clear_error(case, what):
     source, path, target, _ = case
     pts, joints = target.points.copy(), dict(target.joints)
@@ -85,9 +86,13 @@ def test_bad_input_is_one_clear_error(case, what):
         joints["wrist"] = joints["wrist"] + [0.0, 0.0, 1.0]
     elif what == "path":
         path = path[:, :2]
+    elif what == "path_off_surface":
+        path = path + [0.0, 0.0, 0.05]
     with pytest.raises(DrakeUsError) as err:
         RegisterArm(source, ArmCloud(pts, joints), path)
     assert "\n" not in str(err.value)
+    if what == "path_off_surface":
+        assert "source surface" in str(err.value)
 
 
 def test_config_round_trips_through_yaml(tmp_path):
