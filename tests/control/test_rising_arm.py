@@ -3,7 +3,6 @@ the supervisor retracts. Uses its own station (the arm on a PD-driven vertical s
 on the raw plant actuation, so the controller also compensates gravity itself)."""
 
 import numpy as np
-from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.multibody.tree import FixedOffsetFrame, PdControllerGains, PrismaticJoint
