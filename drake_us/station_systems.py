@@ -20,32 +20,45 @@ def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set, geomet
       body_indices: the BodyIndex values that make up the probe.
       geometry_to_body: GeometryId -> BodyIndex for every collision geometry of the plant.
       p_WQ: (3,) the point the torque is taken about, world frame, metres.
+
+    Runs every control tick: the few contacts are summed in plain Python, which for 3-vectors
+    is several times faster than numpy's cross/concatenate.
     """
-    F = np.zeros(6)
+    tx = ty = tz = fx = fy = fz = 0.0
+    qx, qy, qz = float(p_WQ[0]), float(p_WQ[1]), float(p_WQ[2])
+    terms = []
     for i in range(contact_results.num_hydroelastic_contacts()):
         info = contact_results.hydroelastic_contact_info(i)
         surface = info.contact_surface()
         # F_Ac_W acts on the body of geometry M at the surface centroid; N's body gets -F.
-        body_M = geometry_to_body.get(surface.id_M())
-        body_N = geometry_to_body.get(surface.id_N())
-        sign = (1.0 if body_M in body_indices else 0.0) - (1.0 if body_N in body_indices else 0.0)
-        if sign == 0.0:
-            continue
-        spatial = info.F_Ac_W()
-        f = sign * spatial.translational()
-        tau = sign * spatial.rotational() + np.cross(surface.centroid() - p_WQ, f)
-        F += np.concatenate([tau, f])
+        sign = (1.0 if geometry_to_body.get(surface.id_M()) in body_indices else 0.0) - (
+            1.0 if geometry_to_body.get(surface.id_N()) in body_indices else 0.0
+        )
+        if sign != 0.0:
+            spatial = info.F_Ac_W()
+            terms.append((sign, surface.centroid(), spatial.translational(), spatial.rotational()))
     for i in range(contact_results.num_point_pair_contacts()):
         info = contact_results.point_pair_contact_info(i)
         # contact_force() acts on body B at the contact point; body A gets its negative.
         sign = (1.0 if info.bodyB_index() in body_indices else 0.0) - (
             1.0 if info.bodyA_index() in body_indices else 0.0
         )
-        if sign == 0.0:
-            continue
-        f = sign * info.contact_force()
-        F += np.concatenate([np.cross(info.contact_point() - p_WQ, f), f])
-    return F
+        if sign != 0.0:
+            terms.append((sign, info.contact_point(), info.contact_force(), None))
+    for sign, p_WC, f_W, tau_W in terms:
+        f0, f1, f2 = sign * f_W[0], sign * f_W[1], sign * f_W[2]
+        r0, r1, r2 = p_WC[0] - qx, p_WC[1] - qy, p_WC[2] - qz
+        fx += f0
+        fy += f1
+        fz += f2
+        tx += r1 * f2 - r2 * f1
+        ty += r2 * f0 - r0 * f2
+        tz += r0 * f1 - r1 * f0
+        if tau_W is not None:
+            tx += sign * tau_W[0]
+            ty += sign * tau_W[1]
+            tz += sign * tau_W[2]
+    return np.array([tx, ty, tz, fx, fy, fz])
 
 
 class ProbeWrenchFromContact(LeafSystem):
