@@ -98,7 +98,7 @@ class NonRigidConfig:
     # Neighbours per point in the source's kNN graph, on which geodesic distances are taken.
     knn: int = 8
     # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5
-    # (kept here: with the 3 mm source voxel, R ~ 17 mm, ~200 nodes on the one-sided arm); the
+    # (kept here: with the 3 mm source voxel, R ~ 17 mm, ~275 nodes on the one-sided arm); the
     # paper's arm code used 20 (about 26 mm, ~42 nodes on the forearm). Converges for 5..20.
     node_radius_factor: float = 5.0
     # A point is influenced by every node within weight_radius_factor x R (geodesic), with weight
