@@ -43,10 +43,17 @@ _common: &common
       depth: true
       label: true
       renderer_name: drake_us_vtk
+  # Everything but the driver's external-torque filter is discrete (1 kHz plant and control):
+  # one explicit Euler step per millisecond integrates that filter (time constant 10 ms)
+  # accurately at a fraction of the cost of the default error-controlled RK3.
+  simulator_config:
+    integration_scheme: explicit_euler
+    max_step_size: 0.001
+    use_error_control: false
   plant_config:
     time_step: 0.001
     contact_model: hydroelastic_with_fallback
-    discrete_contact_approximation: lagged
+    discrete_contact_approximation: similar
   lcm_buses:
     default:
       lcm_url: "udpm://239.241.129.92:20185?ttl=0"

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from drake_us.control.hybrid_impedance import ImpedanceConfig
 from drake_us.control.robot_model import MakeRobotModel
@@ -60,6 +60,7 @@ def SimulateScan(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None 
     """
     scan = scan or MakeScanDiagram(scenario, plan, impedance=impedance, safety=safety)
     simulator = Simulator(scan.diagram)
+    ApplySimulatorConfig(scenario.simulator_config, simulator)
     if prepare is not None:
         prepare(scan, simulator)
     simulator.Initialize()
