@@ -24,8 +24,10 @@ $(STAMP): $(BIN)/python pyproject.toml | system-deps
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The main job, end to end in simulation: volunteer V3 (elbow 140 deg) seen by the camera, the
+# atlas trajectory registered onto the bent arm, a 5 N force-controlled scan along it.
 demo: $(STAMP)
-	$(BIN)/drake-us sim --scenario-file systems/scan_station.scenarios.yaml --scenario-name Sim --duration 2.0
+	$(BIN)/python examples/atlas_to_scan.py --id V3 --elbow-deg 140 --out out/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

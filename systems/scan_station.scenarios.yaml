@@ -8,7 +8,9 @@
 
 _common: &common
   iiwa_model: package://drake_us/iiwa14/iiwa14.urdf
-  home_position_rad: [-0.35, 0.55, 0.0, -1.35, 0.0, 1.25, 0.0]
+  # Probe pointing down 0.55 m above the table, 0.28 m in front of the base: out of the
+  # camera's view of the patient, who lies 0.6 m in front of the base.
+  home_position_rad: [0.0, -0.29, 0.0, -1.83, 0.0, 1.59, 0.0]
   probe:
     model: package://drake_us/probe/linear_probe.sdf
     tip_frame: probe_tip

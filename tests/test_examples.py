@@ -1,7 +1,10 @@
 """The examples a user copies still run."""
 
+import json
 import subprocess
 import sys
+
+import pytest
 
 from drake_us.paths import REPO_ROOT
 
@@ -13,3 +16,32 @@ def test_station_in_meshcat_runs():
     )
     assert result.returncode == 0, result.stderr
     assert "Meshcat: http://localhost:" in result.stdout
+
+
+def _RunAtlasToScan(tmp_path, *extra):
+    result = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "examples" / "atlas_to_scan.py"), "--out", str(tmp_path),
+         *extra],
+        capture_output=True, text=True, timeout=900,
+    )
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def test_atlas_to_scan_registers_from_the_rendered_camera(tmp_path):
+    """Camera frame of V3 at 140 deg -> arm extraction -> atlas registration, within issue 5's bound."""
+    figures = _RunAtlasToScan(tmp_path, "--no-scan")
+    assert figures["registration_converged"]
+    assert figures["cross_track_mean_mm"] <= 2.0
+    assert figures["cross_track_max_mm"] <= 5.0
+    assert (tmp_path / "poses.csv").is_file()
+
+
+@pytest.mark.slow
+def test_atlas_to_scan_scans_the_volunteer(tmp_path):
+    figures = _RunAtlasToScan(tmp_path)
+    assert figures["force_rms_N"] <= 0.5
+    assert figures["force_max_err_N"] <= 2.0
+    assert figures["tangential_rms_mm"] <= 1.0
+    assert figures["orientation_rms_deg"] <= 1.0
+    assert (tmp_path / "force_log.csv").is_file()

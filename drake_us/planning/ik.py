@@ -3,8 +3,8 @@
 Every pose is solved with the previous solution as the initial guess and as the centre of a
 quadratic cost, so consecutive solutions stay on one branch (no elbow or wrist flips); the first
 pose is seeded from the home posture. Redundancy (the iiwa's 7th DoF, the elbow's swivel) is
-resolved by that cost: the arm keeps the elbow where the home posture and the previous sample put
-it. Joint limits are tightened by a margin, and the arm's links (not the probe, which must touch)
+resolved by that cost: the first pose keeps the elbow near the home posture (a weak pull), every
+later one where the previous sample put it. Joint limits are tightened by a margin, and the arm's links (not the probe, which must touch)
 are kept a minimum distance from the table and the patient.
 """
 
@@ -42,7 +42,10 @@ class IkConfig:
     min_clearance_m: float = 0.01
     # Largest joint change between consecutive path samples, rad; more means a branch flip.
     max_joint_step_rad: float = 0.25
-    # Weight of the pull toward the home posture relative to the pull toward the previous sample.
+    # Weight of the pull toward the home posture relative to the pull toward the seed, for a
+    # pose solved on its own (the first pose of a path). Along a path only the previous sample
+    # pulls: a pull toward a distant home can move the optimum onto another branch (a wrist
+    # flip between two samples 2 mm apart was seen with it).
     home_weight: float = 0.05
 
 
@@ -106,10 +109,14 @@ class PathIk:
         self.upper = np.array([j.position_upper_limits()[0] for j in joints]) - m
         self.home = np.asarray(scenario.home_position_rad, dtype=float)
 
-    def Solve(self, X_WP: RigidTransform, q_seed: np.ndarray, *, with_collision: bool = True
-              ) -> np.ndarray | None:
-        """One pose; returns (7,) joint angles or None if no solution was found."""
+    def Solve(self, X_WP: RigidTransform, q_seed: np.ndarray, *, with_collision: bool = True,
+              home_weight: float | None = None) -> np.ndarray | None:
+        """One pose; returns (7,) joint angles or None if no solution was found.
+
+        ``home_weight`` overrides the config's pull toward the home posture (0 = none).
+        """
         c = self.config
+        home_weight = c.home_weight if home_weight is None else home_weight
         ik = InverseKinematics(self._plant, self._plant_context, with_joint_limits=False)
         q = ik.q()
         prog = ik.get_mutable_prog()
@@ -122,7 +129,8 @@ class PathIk:
         if with_collision and c.min_clearance_m > 0:
             ik.AddMinimumDistanceLowerBoundConstraint(c.min_clearance_m)
         prog.AddQuadraticErrorCost(np.eye(7), q_seed, q)
-        prog.AddQuadraticErrorCost(c.home_weight * np.eye(7), self.home, q)
+        if home_weight > 0:
+            prog.AddQuadraticErrorCost(home_weight * np.eye(7), self.home, q)
         prog.SetInitialGuess(q, np.clip(q_seed, self.lower, self.upper))
         result = Solve(prog)
         if not result.is_success():
@@ -136,7 +144,7 @@ class PathIk:
         q_prev = self.home if q_start is None else np.asarray(q_start, dtype=float)
         out = []
         for i, X in enumerate(poses):
-            q = self.Solve(X, q_prev)
+            q = self.Solve(X, q_prev, home_weight=None if i == 0 and q_start is None else 0.0)
             if q is None:
                 p = X.translation()
                 raise DrakeUsError(
