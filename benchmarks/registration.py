@@ -19,6 +19,7 @@ The last line is one JSON object with every figure. Timings are wall clock on a 
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import time
 
@@ -78,6 +79,12 @@ def main() -> None:
     ap.add_argument("--angles", default="120,140,160")
     ap.add_argument("--no-cpd", action="store_true")
     args = ap.parse_args()
+    if not args.no_cpd:
+        try:
+            import pycpd  # noqa: F401
+        except ImportError:
+            sys.exit("benchmarks/registration.py: the CPD baseline needs pycpd, a benchmark-only "
+                     "package: `.venv/bin/pip install pycpd`, or run with --no-cpd")
     config = RegistrationConfig()
     source, path, _ = AtlasSource()
     rows = []
