@@ -138,11 +138,17 @@ def _ControlMode(scenario: Scenario):
         ) from None
 
 
-def _AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: bool):
+def AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: bool,
+                     lift_joint: bool | None = None) -> dict:
     """Parses the iiwa and probe (and, with_scene, table and patient) into ``plant``; welds them.
 
-    Returns the model instances by name. The probe body is welded so that its ``tip_frame`` lands
-    at X_FP from the probe mount calibration, whatever the probe model's own design offset.
+    The one place that turns a scenario into models, shared by the station, the controllers'
+    robot model and the planners' IK plant, so all of them see the same kinematics. The probe
+    body is welded so that its ``tip_frame`` lands at X_FP from the probe mount calibration,
+    whatever the probe model's own design offset. ``lift_joint`` overrides
+    ``scenario.patient.lift_joint`` (planners want the patient welded). Returns the model
+    instances by name (``iiwa``, ``probe``, ``table``, ``patient``). A model that does not load or
+    lacks a frame the scenario names is a DrakeUsError.
     """
     parser = Parser(plant)
     AddDrakeUsPackage(parser.package_map())
@@ -150,10 +156,16 @@ def _AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: 
 
     def _Add(name: str, path: str):
         location = scenario.ResolvePath(path)
-        if "://" in location:
-            (instance,) = parser.AddModels(url=location)
-        else:
-            (instance,) = parser.AddModels(file_name=location)
+        try:
+            if "://" in location:
+                (instance,) = parser.AddModels(url=location)
+            else:
+                (instance,) = parser.AddModels(file_name=location)
+        except RuntimeError as e:
+            text = str(e).strip().splitlines()
+            raise DrakeUsError(
+                f"cannot load the {name} model {location}: {text[0] if text else e}"
+            ) from None
         plant.RenameModelInstance(instance, name)
         instances[name] = instance
         return instance
@@ -162,6 +174,8 @@ def _AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: 
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
 
     probe = _Add("probe", scenario.probe.model)
+    if not plant.HasFrameNamed(scenario.probe.tip_frame, probe):
+        raise DrakeUsError(f"the probe model has no frame named '{scenario.probe.tip_frame}'")
     X_FP = LoadCalibration(scenario.ResolvePath(scenario.probe.mount_calibration)).X
     probe_tip = plant.GetFrameByName(scenario.probe.tip_frame, probe)
     probe_body_frame = probe_tip.body().body_frame()
@@ -180,7 +194,7 @@ def _AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: 
         patient = _Add("patient", scenario.patient.model)
         X_WA = scenario.patient.X_WA.GetDeterministicValue()
         patient_frame = plant.GetFrameByName("__model__", patient)
-        if scenario.patient.lift_joint:
+        if scenario.patient.lift_joint if lift_joint is None else lift_joint:
             mount = plant.AddFrame(FixedOffsetFrame("patient_mount", plant.world_frame(), X_WA))
             lift = plant.AddJoint(
                 PrismaticJoint("patient_lift", mount, patient_frame, [0.0, 0.0, 1.0])
@@ -218,7 +232,7 @@ def _FilterStaticCollisions(plant: MultibodyPlant, scene_graph: SceneGraph, inst
 def _MakeControllerPlant(scenario: Scenario) -> MultibodyPlant:
     """iiwa + probe only: the model Drake's driver (and our estimators) compute dynamics with."""
     plant = MultibodyPlant(time_step=scenario.plant_config.time_step)
-    _AddStationModels(scenario, plant, with_scene=False)
+    AddStationModels(scenario, plant, with_scene=False)
     plant.Finalize()
     return plant
 
@@ -244,7 +258,7 @@ def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None) -> Diagram:
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     plant.set_name("plant")
-    instances = _AddStationModels(scenario, plant, with_scene=True)
+    instances = AddStationModels(scenario, plant, with_scene=True)
     plant.Finalize()
     _FilterStaticCollisions(plant, scene_graph, instances)
 
@@ -346,7 +360,7 @@ def _MakeHardwareStation(
     plant = MultibodyPlant(time_step=0.0)
     plant.set_name("plant")
     plant.RegisterAsSourceForSceneGraph(scene_graph)
-    instances = _AddStationModels(scenario, plant, with_scene=True)
+    instances = AddStationModels(scenario, plant, with_scene=True)
     plant.Finalize()
     iiwa = instances["iiwa"]
 

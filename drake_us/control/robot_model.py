@@ -11,12 +11,9 @@ import dataclasses
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from drake_us.calibration import LoadCalibration
-from drake_us.errors import DrakeUsError
-from drake_us.paths import AddDrakeUsPackage
 
 IIWA_JOINT_NAMES = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
 # KUKA LBR iiwa 14 R820 rated joint speeds, deg/s (the URDF carries the same values).
@@ -48,21 +45,14 @@ def MakeRobotModel(scenario) -> RobotModel:
       scenario: a :class:`drake_us.scenario.Scenario`; its ``iiwa_model``, ``probe.model``,
         ``probe.tip_frame`` and ``probe.mount_calibration`` (X_FP) are used.
     """
+    from drake_us.station import AddStationModels  # the station's own model loading
+
     plant = MultibodyPlant(0.0)
-    parser = Parser(plant)
-    AddDrakeUsPackage(parser.package_map())
-    iiwa = _AddModel(parser, scenario.ResolvePath(scenario.iiwa_model), "iiwa")
-    probe = _AddModel(parser, scenario.ResolvePath(scenario.probe.model), "probe")
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
-    if not plant.HasFrameNamed(scenario.probe.tip_frame, probe):
-        raise DrakeUsError(f"the probe model has no frame named '{scenario.probe.tip_frame}'")
-    tip = plant.GetFrameByName(scenario.probe.tip_frame, probe)
+    instances = AddStationModels(scenario, plant, with_scene=False)
+    iiwa = instances["iiwa"]
+    tip = plant.GetFrameByName(scenario.probe.tip_frame, instances["probe"])
     flange = plant.GetFrameByName("iiwa_link_7", iiwa)
     X_FP = LoadCalibration(scenario.ResolvePath(scenario.probe.mount_calibration)).X
-    # The probe body Q sits where X_FQ = X_FP * X_PQ puts the tip at its calibrated pose.
-    X_QP = tip.GetFixedPoseInBodyFrame()
-    body = tip.body()
-    plant.WeldFrames(flange, body.body_frame(), X_FP.multiply(X_QP.inverse()))
     plant.Finalize()
     joints = [plant.GetJointByName(n, iiwa) for n in IIWA_JOINT_NAMES]
     effort = []
@@ -80,12 +70,3 @@ def MakeRobotModel(scenario) -> RobotModel:
         velocity_limit=np.radians(IIWA_VELOCITY_LIMIT_DEG_S),
         effort_limit=np.array(effort), X_FP=X_FP)
 
-
-def _AddModel(parser, url: str, name: str):
-    try:
-        instances = parser.AddModels(url=url) if "://" in url else parser.AddModels(file_name=url)
-    except RuntimeError as e:
-        raise DrakeUsError(f"cannot load model {url}: {str(e).splitlines()[0]}") from None
-    plant = parser.plant()
-    plant.RenameModelInstance(instances[0], name)
-    return instances[0]

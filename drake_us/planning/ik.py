@@ -16,16 +16,14 @@ import numpy as np
 from pydrake.geometry import CollisionFilterDeclaration
 from pydrake.math import RigidTransform
 from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_us.calibration import LoadCalibration
 from drake_us.control.robot_model import IIWA_JOINT_NAMES
 from drake_us.errors import DrakeUsError
-from drake_us.paths import AddDrakeUsPackage
 from drake_us.planning.path import ValidatePath
+from drake_us.station import AddStationModels
 
 
 @dataclasses.dataclass
@@ -56,32 +54,10 @@ class PathIk:
         self.config = config or IkConfig()
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-        parser = Parser(plant)
-        AddDrakeUsPackage(parser.package_map())
-
-        def _Add(url, name):
-            url = scenario.ResolvePath(url)
-            try:
-                (inst,) = (parser.AddModels(url=url) if "://" in url
-                           else parser.AddModels(file_name=url))
-            except RuntimeError as e:
-                raise DrakeUsError(f"cannot load model {url}: {str(e).splitlines()[0]}") from None
-            plant.RenameModelInstance(inst, name)
-            return inst
-
-        iiwa = _Add(scenario.iiwa_model, "iiwa")
-        probe = _Add(scenario.probe.model, "probe")
-        table = _Add(scenario.table_model, "table")
-        patient = _Add(scenario.patient.model, "patient")
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
+        instances = AddStationModels(scenario, plant, with_scene=True, lift_joint=False)
+        iiwa, probe = instances["iiwa"], instances["probe"]
+        table, patient = instances["table"], instances["patient"]
         tip = plant.GetFrameByName(scenario.probe.tip_frame, probe)
-        X_FP = LoadCalibration(scenario.ResolvePath(scenario.probe.mount_calibration)).X
-        plant.WeldFrames(plant.GetFrameByName("iiwa_link_7", iiwa), tip.body().body_frame(),
-                         X_FP @ tip.GetFixedPoseInBodyFrame().inverse())
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("__model__", table),
-                         scenario.X_WT.GetDeterministicValue())
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("__model__", patient),
-                         scenario.patient.X_WA.GetDeterministicValue())
         plant.Finalize()
 
         def _Geoms(*instances):
