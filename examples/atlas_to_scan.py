@@ -66,7 +66,8 @@ def Run(args) -> dict:
     from drake_us.registration.atlas_source import DefaultAtlasSource
     from drake_us.scenario import LoadScenario
 
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="drake_us_scan_"))
+    # Absolute: scenario paths that are relative are taken from the scenario file's folder.
+    out = (Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="drake_us_scan_"))).resolve()
     out.mkdir(parents=True, exist_ok=True)
     figures = {"volunteer": args.id, "elbow_deg": args.elbow_deg, "out": str(out)}
     rng = np.random.default_rng(0)

@@ -19,10 +19,10 @@ def test_station_in_meshcat_runs():
 
 
 def _RunAtlasToScan(tmp_path, *extra):
+    # A relative --out, as `make demo` passes it, run from another folder.
     result = subprocess.run(
-        [sys.executable, str(REPO_ROOT / "examples" / "atlas_to_scan.py"), "--out", str(tmp_path),
-         *extra],
-        capture_output=True, text=True, timeout=900,
+        [sys.executable, str(REPO_ROOT / "examples" / "atlas_to_scan.py"), "--out", "run", *extra],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
     )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -34,7 +34,7 @@ def test_atlas_to_scan_registers_from_the_rendered_camera(tmp_path):
     assert figures["registration_converged"]
     assert figures["cross_track_mean_mm"] <= 2.0
     assert figures["cross_track_max_mm"] <= 5.0
-    assert (tmp_path / "poses.csv").is_file()
+    assert (tmp_path / "run" / "poses.csv").is_file()
 
 
 @pytest.mark.slow
@@ -44,4 +44,4 @@ def test_atlas_to_scan_scans_the_volunteer(tmp_path):
     assert figures["force_max_err_N"] <= 2.0
     assert figures["tangential_rms_mm"] <= 1.0
     assert figures["orientation_rms_deg"] <= 1.0
-    assert (tmp_path / "force_log.csv").is_file()
+    assert (tmp_path / "run" / "force_log.csv").is_file()
