@@ -5,7 +5,8 @@
 Writes ``DIR/force_log.csv`` (t, phase, force_N, target_N; one row per control tick, force from
 Drake's contact results) and prints one JSON line: controller_update_ms (median of timed updates
 of the controller system on live scan states), toppra_ms (toppra on the full scan path),
-realtime_factor (simulated / wall time of the whole closed loop), force_rms_N and force_max_err_N
+realtime_factor (simulated / wall time of the whole closed loop, approach to home),
+scan_phase_realtime_factor (the same over the in-contact scan phase alone), force_rms_N and force_max_err_N
 (scan phase), tangential_rms_mm, orientation_rms_deg, and station_in_contact_realtime_factor:
 the station alone (no controller, constant torque) stepping from a mid-scan state, the ceiling
 that the hydroelastic contact leaves for the closed loop. Timings on a shared machine are noisy.
@@ -27,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog  # noqa: E402
 from drake_us.paths import DEFAULT_SCENARIO_FILE  # noqa: E402
 from drake_us.planning.path import PlaceholderArmTopPath  # noqa: E402
+from drake_us.planning.command import Phase  # noqa: E402
 from drake_us.planning.scan_plan import PlanScan, ScanConfig  # noqa: E402
 from drake_us.scenario import LoadScenario  # noqa: E402
 from drake_us.control.safety import SafetyConfig  # noqa: E402
@@ -101,6 +103,7 @@ def main(argv=None) -> int:
         "controller_update_ms": round(_TimeControllerUpdate(scan, logs), 4),
         "toppra_ms": round(plan.toppra_s * 1e3, 2),
         "realtime_factor": round(logs.sim_s / logs.wall_s, 3),
+        "scan_phase_realtime_factor": round(logs.PhaseRealtimeFactor(Phase.SCAN), 3),
         "force_rms_N": round(metrics.force_rms_N, 4),
         "force_max_err_N": round(metrics.force_max_err_N, 4),
         "tangential_rms_mm": round(metrics.tangential_rms_m * 1e3, 4),

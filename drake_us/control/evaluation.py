@@ -33,6 +33,17 @@ class ScanLogs:
     torque: np.ndarray       # (7, K) torque sent to the robot
     wall_s: float            # wall-clock time of the simulation
     sim_s: float             # simulated time
+    # (M, 3) at each simulator stop: simulated time (s), wall time since the start (s), phase.
+    clock: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+
+    def PhaseRealtimeFactor(self, phase: int) -> float:
+        """Simulated / wall time over the simulator stops spent wholly in ``phase`` (NaN if
+        none): the real-time factor of one phase, e.g. the in-contact scan."""
+        c = self.clock
+        inside = (c[:-1, 2] == phase) & (c[1:, 2] == phase)
+        sim = np.sum(np.diff(c[:, 0])[inside])
+        wall = np.sum(np.diff(c[:, 1])[inside])
+        return float(sim / wall) if wall > 0 else float("nan")
 
 
 def CollectLogs(scan: ScanDiagram, context, wall_s: float) -> ScanLogs:
@@ -73,12 +84,17 @@ def SimulateScan(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None 
         plan.approach.duration + (c.hover_distance_m + c.max_descend_m) / c.descend_speed_m_s
         + plan.scan.duration + c.liftoff_duration_s + 5.0 + plan.home.duration)
     start = time.perf_counter()
+    clock = [(context.get_time(), 0.0, phase_port.Eval(source_context)[0])]
     while context.get_time() < limit - 1e-9:
         simulator.AdvanceTo(min(context.get_time() + 0.5, limit))
-        if end_time_s is None and phase_port.Eval(source_context)[0] == Phase.DONE:
+        phase = phase_port.Eval(source_context)[0]
+        clock.append((context.get_time(), time.perf_counter() - start, phase))
+        if end_time_s is None and phase == Phase.DONE:
             break
     wall = time.perf_counter() - start
-    return CollectLogs(scan, context, wall), scan
+    logs = CollectLogs(scan, context, wall)
+    logs.clock = np.array(clock)
+    return logs, scan
 
 
 def WriteForceLog(logs: ScanLogs, path: "str | Path") -> None:
