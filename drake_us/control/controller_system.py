@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
 from drake_us.control.hybrid_impedance import (
     ContactForceFromWrench, HybridImpedanceLaw, ImpedanceConfig)
-from drake_us.control.robot_model import RobotModel
+from drake_us.control.robot_model import DeclarePlantStateCache, RobotModel
 from drake_us.planning import command as cmd
 
 # Discrete state layout.
@@ -58,14 +57,9 @@ class HybridImpedanceController(LeafSystem):
         self._state_port = self.DeclareVectorInputPort("iiwa_state", 14)
         self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
         self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
-        plant_context = self._plant.CreateDefaultContext()
         # The arm-plus-probe plant's context lives in this system's cache, keyed on the state
         # input, so kinematics and the mass matrix are computed once per tick and never shared.
-        self._plant_context_cache = self.DeclareCacheEntry(
-            "plant_context",
-            ValueProducer(allocate=lambda: AbstractValue.Make(plant_context.Clone()),
-                          calc=self._CalcPlantContext),
-            prerequisites_of_calc={self.input_port_ticket(self._state_port.get_index())})
+        self._plant_context_cache = DeclarePlantStateCache(self, self._plant, self._state_port)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period_s, 0.0, self._Update)
         self._torque_port = self.DeclareVectorOutputPort(
             "iiwa_torque", 7, self._CalcTorque,
@@ -76,9 +70,6 @@ class HybridImpedanceController(LeafSystem):
                                      prerequisites_of_calc={self.xd_ticket()})
         self._world = self._plant.world_frame()
         self._tip = robot.tip_frame
-
-    def _CalcPlantContext(self, context, value):
-        self._plant.SetPositionsAndVelocities(value.get_mutable_value(), self._state_port.Eval(context))
 
     def UpdateOnce(self, context, discrete_state) -> None:
         """One controller tick (also what the benchmark times)."""

@@ -11,7 +11,9 @@ import dataclasses
 
 import numpy as np
 from pydrake.math import RigidTransform
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import ValueProducer
 
 from drake_us.calibration import LoadCalibration
 
@@ -70,3 +72,20 @@ def MakeRobotModel(scenario) -> RobotModel:
         velocity_limit=np.radians(IIWA_VELOCITY_LIMIT_DEG_S),
         effort_limit=np.array(effort), X_FP=X_FP)
 
+
+
+def DeclarePlantStateCache(system, plant: MultibodyPlant, state_port):
+    """Declares on ``system`` a cache entry holding ``plant``'s Context at the (q, v) read from
+    ``state_port`` (14,), recomputed only when that input changes. Controllers keep the plant's
+    Context in their own Context this way, never in an attribute. Returns the CacheEntry
+    (``entry.Eval(context)`` gives the plant Context).
+    """
+    plant_context = plant.CreateDefaultContext()
+
+    def _Calc(context, value):
+        plant.SetPositionsAndVelocities(value.get_mutable_value(), state_port.Eval(context))
+
+    return system.DeclareCacheEntry(
+        "plant_context",
+        ValueProducer(allocate=lambda: AbstractValue.Make(plant_context.Clone()), calc=_Calc),
+        prerequisites_of_calc={system.input_port_ticket(state_port.get_index())})

@@ -5,12 +5,11 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem
 
 from drake_us.control.hybrid_impedance import ContactForceFromWrench
-from drake_us.control.robot_model import RobotModel
+from drake_us.control.robot_model import DeclarePlantStateCache, RobotModel
 from drake_us.control.safety import (
     REASON_TEXT, CheckLimits, HoldTorque, MinJerk, Mode, NextMode, Reason, RetractJointStep,
     SafetyConfig, ValidateSafetyConfig)
@@ -77,21 +76,13 @@ class SafetySupervisor(LeafSystem):
         self._command_stamp_port = self.DeclareVectorInputPort("command_timestamp", 1)
         self._image_stamp_port = self.DeclareVectorInputPort("image_timestamp", 1)
         self._state_index = self.DeclareDiscreteState(_SIZE)
-        plant_context = self._plant.CreateDefaultContext()
-        self._plant_context_cache = self.DeclareCacheEntry(
-            "plant_context",
-            ValueProducer(allocate=lambda: AbstractValue.Make(plant_context.Clone()),
-                          calc=self._CalcPlantContext),
-            prerequisites_of_calc={self.input_port_ticket(self._state_port.get_index())})
+        self._plant_context_cache = DeclarePlantStateCache(self, self._plant, self._state_port)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period_s, 0.0, self._Update)
         self._torque_port = self.DeclareVectorOutputPort("iiwa_torque", 7, self._CalcTorque)
         self.DeclareVectorOutputPort("status", 4, self._CalcStatus,
                                      prerequisites_of_calc={self.xd_ticket()})
         self._world = self._plant.world_frame()
         self._tip = robot.tip_frame
-
-    def _CalcPlantContext(self, context, value):
-        self._plant.SetPositionsAndVelocities(value.get_mutable_value(), self._state_port.Eval(context))
 
     def _Optional(self, port, context):
         return float(port.Eval(context)[0]) if port.HasValue(context) else None
