@@ -11,6 +11,7 @@ import dataclasses
 import typing
 from pathlib import Path
 
+import yaml
 from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcmParams
@@ -126,8 +127,6 @@ def LoadScenario(*, filename: "str | Path", scenario_name: str) -> Scenario:
     if not path.is_file():
         raise DrakeUsError(f"scenario file not found: {path}")
     try:
-        import yaml
-
         top = yaml.load(path.read_text(), Loader=_AnchorsOnlyLoader)
     except Exception as e:  # the YAML itself is broken
         raise DrakeUsError(f"scenario file {path} is not valid YAML: {_FirstLine(e)}") from None
@@ -150,14 +149,14 @@ def LoadScenario(*, filename: "str | Path", scenario_name: str) -> Scenario:
     return scenario
 
 
-class _AnchorsOnlyLoader(__import__("yaml").SafeLoader):
+class _AnchorsOnlyLoader(yaml.SafeLoader):
     """Reads the top-level variant names; Drake's tags (!Rpy, ...) are accepted as plain data."""
 
 
 def _AcceptTag(loader, tag_suffix, node):
-    if isinstance(node, __import__("yaml").MappingNode):
+    if isinstance(node, yaml.MappingNode):
         return loader.construct_mapping(node)
-    if isinstance(node, __import__("yaml").SequenceNode):
+    if isinstance(node, yaml.SequenceNode):
         return loader.construct_sequence(node)
     return loader.construct_scalar(node)
 
