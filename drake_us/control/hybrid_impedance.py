@@ -18,6 +18,7 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy.linalg import lapack
 
 from drake_us.errors import DrakeUsError
 
@@ -72,19 +73,26 @@ def ValidateImpedanceConfig(config: ImpedanceConfig, *, force_limit_N: float) ->
 
 def RotationError(R_WP: np.ndarray, R_WPd: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of R_PPd = R_WP^T R_WPd, expressed in P, rad."""
-    R = R_WP.T @ R_WPd
+    return np.array(_RotationVector(R_WP.T @ R_WPd))
+
+
+def _RotationVector(R: np.ndarray) -> tuple[float, float, float]:
+    """Rotation vector of the rotation matrix R (3, 3), rad, as plain floats (the 1 kHz law
+    writes it straight into its error vector)."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     cos = min(max((r00 + r11 + r22 - 1.0) * 0.5, -1.0), 1.0)
-    w = np.array([r21 - r12, r02 - r20, r10 - r01])
+    w0, w1, w2 = r21 - r12, r02 - r20, r10 - r01
     angle = math.acos(cos)
     if angle < 1e-9:
-        return 0.5 * w
+        return 0.5 * w0, 0.5 * w1, 0.5 * w2
     if math.pi - angle < 1e-6:
         # Near pi the antisymmetric part vanishes; take the axis from the symmetric part.
         axis = np.sqrt(np.maximum((np.diag(R) + 1.0) * 0.5, 0.0))
-        axis = axis * np.where(w >= 0, 1.0, -1.0)
-        return angle * axis / max(np.linalg.norm(axis), 1e-12)
-    return (angle / (2.0 * math.sin(angle))) * w
+        axis = axis * np.where(np.array([w0, w1, w2]) >= 0, 1.0, -1.0)
+        a0, a1, a2 = (angle * axis / max(np.linalg.norm(axis), 1e-12)).tolist()
+        return a0, a1, a2
+    scale = angle / (2.0 * math.sin(angle))
+    return scale * w0, scale * w1, scale * w2
 
 
 def ContactForceFromWrench(F_W: np.ndarray, R_WP: np.ndarray) -> float:
@@ -114,19 +122,27 @@ class HybridImpedanceLaw:
         c = config
         self._K = np.array([c.rotational_stiffness_Nm_rad] * 3
                            + [c.translational_stiffness_N_m] * 2 + [c.compliant_stiffness_N_m])
-        self._sqrtK = np.sqrt(self._K)
         self._K_stiff = self._K.copy()
         self._K_stiff[5] = c.translational_stiffness_N_m
-        self._sqrtK_stiff = np.sqrt(self._K_stiff)
+        # Damping D = 2 zeta sqrt(K Lambda): the 2 zeta sqrt(K) factor per stiffness set.
+        self._D_coeff = 2.0 * c.damping_ratio * np.sqrt(self._K)
+        self._D_coeff_stiff = 2.0 * c.damping_ratio * np.sqrt(self._K_stiff)
         self._tau_max = np.asarray(effort_limit, float) * c.torque_limit_scale
+        self._inv_tau_max = 1.0 / self._tau_max
         self._v_max = np.asarray(velocity_limit, float)
+        self._inv_v_max = 1.0 / self._v_max
         self._RR = np.zeros((6, 6))
         self._n = len(self._tau_max)
         self._reg6 = 1e-9 * np.eye(6)
-        self._two_zeta = 2.0 * c.damping_ratio
-        self._k_cap = (0.2 / c.period_s) ** 2     # omega * dt <= 0.2
-        self._d_cap = 0.4 / c.period_s            # D * dt / Lambda <= 0.4
-        self._eye_n = np.eye(self._n)
+        self._eye6 = np.eye(6)
+        # A sampled loop stays stable while omega dt <= 0.2 and D dt / m <= 0.4 on every axis;
+        # as bounds on the axis inertia m: K / k_cap <= m and D / d_cap <= m.
+        self._k_cap = (0.2 / c.period_s) ** 2
+        self._d_cap = 0.4 / c.period_s
+        self._K_over_cap = self._K / self._k_cap
+        self._K_stiff_over_cap = self._K_stiff / self._k_cap
+        # The force integrator's step per newton of error, m/N, for the compliant stiffness.
+        self._offset_gain = c.period_s * c.force_integral_gain_1_s
 
     def Update(self, *, q: np.ndarray, v: np.ndarray, R_WP: np.ndarray, p_WP: np.ndarray,
                J_WP_W: np.ndarray, M: np.ndarray, R_WPd: np.ndarray, p_WPd: np.ndarray,
@@ -156,60 +172,72 @@ class HybridImpedanceLaw:
         RR[:3, :3] = RT
         RR[3:, 3:] = RT
         J = RR @ J_WP_W                       # Jacobian expressed in P
-        V = J @ v
-        Vd = RR @ V_WPd_W
+        V = J @ v                             # measured twist in P
+        dV = RR @ V_WPd_W - V
+        R = RT @ R_WPd
         e = np.empty(6)
-        e[:3] = RotationError(R_WP, R_WPd)
+        e[:3] = _RotationVector(R)
         e[3:] = RT @ (p_WPd - p_WP)
-        K = self._K if compliant_beam else self._K_stiff
-        sqrtK = self._sqrtK if compliant_beam else self._sqrtK_stiff
-        Minv = np.linalg.inv(M)
-        MinvJt = Minv @ J.T
+        if compliant_beam:
+            K, D_coeff, K_over_cap = self._K, self._D_coeff, self._K_over_cap
+        else:
+            K, D_coeff, K_over_cap = self._K_stiff, self._D_coeff_stiff, self._K_stiff_over_cap
+        # Cholesky solves straight through LAPACK: numpy's inv costs five times as much per call
+        # on these small matrices, and the controller runs at 1 kHz.
+        M_factor, MinvJt, info = lapack.dposv(M, J.T)
+        if info != 0:
+            raise DrakeUsError("the mass matrix is not positive definite (corrupt robot model)")
         Lambda_inv = J @ MinvJt + self._reg6
-        Lambda = np.linalg.inv(Lambda_inv)
-        lam = np.abs(Lambda.diagonal())
-        D = self._two_zeta * sqrtK * np.sqrt(lam)
+        _, Lambda, info = lapack.dposv(Lambda_inv, self._eye6)
+        if info != 0:
+            # At an exact singularity the regularised Lambda^-1 can still fail to factor.
+            Lambda = np.linalg.pinv(Lambda_inv)
+        # Lambda is symmetric positive definite, so its diagonal is positive.
+        D = D_coeff * np.sqrt(Lambda.diagonal())
         # A sampled loop (one period of delay) stays stable only while omega*dt and D*dt/m are
         # small, m the inertia an axis's own force meets (1 / diag(Lambda^-1), which the other
         # axes' coupling makes lighter than diag(Lambda)). On light axes at slow rates the gains
         # are capped to that (at 1 kHz with the default gains they hardly ever bind).
         m = 1.0 / Lambda_inv.diagonal()
-        if (K > self._k_cap * m).any() or (D > self._d_cap * m).any():
+        if (np.maximum(K_over_cap, D * (1.0 / self._d_cap)) > m).any():
             K = np.minimum(K, self._k_cap * m)
             D = np.minimum(D, self._d_cap * m)
-        F = K * e + D * (Vd - V)
+        F = K * e + D * dV
         offset = force_offset_m
+        k_beam, e_beam = float(K[5]), float(e[5])
         if force_mode and not was_force_mode:
-            offset = -e[5] + (measured_force_N - target_force_N) / K[5]
+            offset = -e_beam + (measured_force_N - target_force_N) / k_beam
         if force_mode:
-            force_error = target_force_N - measured_force_N
-            offset += c.period_s * c.force_integral_gain_1_s * force_error / K[5]
+            offset += self._offset_gain * (target_force_N - measured_force_N) / k_beam
             offset = min(max(offset, -c.max_force_offset_m), c.max_force_offset_m)
             # Feed-forward of the target plus the compliant spring about the shifted rest point;
             # the beam axis has no velocity reference (the surface moves it).
-            F[5] = target_force_N + K[5] * (e[5] + offset) - D[5] * V[5]
+            F[5] = target_force_N + k_beam * (e_beam + offset) - float(D[5]) * float(V[5])
         else:
             # Out of force mode the offset relaxes to zero (time constant 0.5 s).
             offset = offset * (1.0 - c.period_s / 0.5)
-            F[5] += K[5] * offset
-        tau_task = J.T @ F
-        # Dynamically consistent null-space projection of the posture impedance.
-        Jbar_T = Lambda @ MinvJt.T            # (6, 7) = Jbar^T
+            F[5] += k_beam * offset
+        # Task torque plus the posture impedance projected into the dynamically consistent null
+        # space: tau = J^T (F - Jbar^T tau_0) + tau_0, Jbar^T = Lambda J M^-1.
         tau_0 = c.posture_stiffness_Nm_rad * (q_posture - q) - c.posture_damping_Nms_rad * v
-        tau = tau_task + tau_0 - J.T @ (Jbar_T @ tau_0)
+        tau = J.T @ (F - Lambda @ (MinvJt.T @ tau_0)) + tau_0
         if gravity_torque is not None:
             tau = tau + gravity_torque
-        tau, limited = self._Limit(tau, v, Minv, gravity_torque)
+        tau, limited = self._Limit(tau, v, M, M_factor, gravity_torque)
         return ControllerStep(tau=tau, force_offset_m=offset, limited=limited)
 
-    def _Limit(self, tau, v, Minv, gravity_torque):
-        """Keeps |tau| <= tau_max and the next-tick speed within the joint limits."""
+    def _Limit(self, tau, v, M, M_factor, gravity_torque):
+        """Keeps |tau| <= tau_max and the next-tick speed within the joint limits.
+
+        ``M_factor`` is LAPACK's Cholesky factor of ``M`` (from ``dposv``).
+        """
         h = self.config.period_s
         # Gravity (if present) is cancelled by its compensation, so the acceleration is that of
         # the remaining torque.
         tau_acc = tau if gravity_torque is None else tau - gravity_torque
-        v_next = v + h * (Minv @ tau_acc)
-        if (np.abs(tau) <= self._tau_max).all() and (np.abs(v_next) <= self._v_max).all():
+        v_next = v + h * lapack.dpotrs(M_factor, tau_acc)[0]
+        if max(np.abs(tau * self._inv_tau_max).max(),
+               np.abs(v_next * self._inv_v_max).max()) <= 1.0:
             return tau, False
         import qpsolvers
         import scipy.sparse
@@ -217,7 +245,7 @@ class HybridImpedanceLaw:
         g = np.zeros(self._n) if gravity_torque is None else gravity_torque
         # min |tau - tau_des|^2  s.t.  -tau_max <= tau <= tau_max,
         #                              -v_max <= v + h Minv (tau - g) <= v_max
-        A = h * Minv
+        A = h * np.linalg.inv(M)
         G = np.vstack([A, -A])
         b0 = v - A @ g
         hvec = np.concatenate([self._v_max - b0, self._v_max + b0])
