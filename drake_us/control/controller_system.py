@@ -11,14 +11,11 @@ from drake_us.control.hybrid_impedance import (
 from drake_us.control.robot_model import DeclarePlantStateCache, RobotModel
 from drake_us.planning import command as cmd
 
-# Discrete state layout.
-_TAU = slice(0, 7)
-_OFFSET = 7
-_FORCE = 8
-_LIMITED = 9
-_STAMP = 10
-_MODE = 11
-_STATE_SIZE = 12
+# Layout of the controller's memory (the discrete state group not exposed on a port).
+_OFFSET = 0
+_LIMITED = 1
+_MODE = 2
+_MEMORY_SIZE = 3
 # Phases in which the beam axis is the compliant spring (contact may happen).
 _COMPLIANT_PHASES = (cmd.Phase.DESCEND, cmd.Phase.SCAN, cmd.Phase.LIFTOFF)
 
@@ -56,18 +53,21 @@ class HybridImpedanceController(LeafSystem):
         self._command_port = self.DeclareVectorInputPort("command", cmd.SIZE)
         self._state_port = self.DeclareVectorInputPort("iiwa_state", 14)
         self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
-        self._state_index = self.DeclareDiscreteState(_STATE_SIZE)
+        # Each output is a discrete-state group of its own, read out by Drake's (C++) state
+        # output port: at 1 kHz, a Python output callback per port would cost more than the
+        # control law.
+        self._tau_index = self.DeclareDiscreteState(7)
+        self._force_index = self.DeclareDiscreteState(1)
+        self._stamp_index = self.DeclareDiscreteState(1)
+        self._memory_index = self.DeclareDiscreteState(_MEMORY_SIZE)
         # The arm-plus-probe plant's context lives in this system's cache, keyed on the state
         # input, so kinematics and the mass matrix are computed once per tick and never shared.
         self._plant_context_cache = DeclarePlantStateCache(self, self._plant, self._state_port)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period_s, 0.0, self._Update)
-        self._torque_port = self.DeclareVectorOutputPort(
-            "iiwa_torque", 7, self._CalcTorque,
-            prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("measured_force", 1, self._CalcForce,
-                                     prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort("command_timestamp", 1, self._CalcStamp,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self._torque_port = self.DeclareStateOutputPort("iiwa_torque", self._tau_index)
+        self.DeclareStateOutputPort("measured_force", self._force_index)
+        self.DeclareStateOutputPort("command_timestamp", self._stamp_index)
+        self._zero3 = np.zeros(3)
         self._world = self._plant.world_frame()
         self._tip = robot.tip_frame
 
@@ -79,13 +79,13 @@ class HybridImpedanceController(LeafSystem):
         pc = self._plant_context_cache.Eval(context)
         plant = self._plant
         X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip)
-        J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, np.zeros(3),
+        J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, self._zero3,
                                               self._world, self._world)
         M = plant.CalcMassMatrix(pc)
         gravity = -plant.CalcGravityGeneralizedForces(pc) if self._add_gravity else None
         R_WP = X_WP.rotation().matrix()
         measured = ContactForceFromWrench(F_W, R_WP)
-        old = context.get_discrete_state(self._state_index).get_value()
+        old = context.get_discrete_state(self._memory_index).get_value()
         target = float(command[cmd.TARGET_FORCE])
         step = self._law.Update(
             q=x[:7], v=x[7:], R_WP=R_WP, p_WP=X_WP.translation(), J_WP_W=J, M=M,
@@ -94,23 +94,11 @@ class HybridImpedanceController(LeafSystem):
             target_force_N=target, measured_force_N=measured, force_offset_m=old[_OFFSET],
             was_force_mode=old[_MODE] > 0.5,
             compliant_beam=int(command[cmd.PHASE]) in _COMPLIANT_PHASES, gravity_torque=gravity)
-        new = np.empty(_STATE_SIZE)
-        new[_TAU] = step.tau
-        new[_OFFSET] = step.force_offset_m
-        new[_FORCE] = measured
-        new[_LIMITED] = float(step.limited)
-        new[_STAMP] = context.get_time()
-        new[_MODE] = float(target > 0.0)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(new)
+        discrete_state.get_mutable_vector(self._tau_index).SetFromVector(step.tau)
+        discrete_state.get_mutable_vector(self._force_index).SetAtIndex(0, measured)
+        discrete_state.get_mutable_vector(self._stamp_index).SetAtIndex(0, context.get_time())
+        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(
+            (step.force_offset_m, float(step.limited), float(target > 0.0)))
 
     def _Update(self, context, discrete_state):
         self.UpdateOnce(context, discrete_state)
-
-    def _CalcTorque(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[_TAU])
-
-    def _CalcForce(self, context, output):
-        output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_FORCE])
-
-    def _CalcStamp(self, context, output):
-        output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_STAMP])

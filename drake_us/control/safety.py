@@ -106,10 +106,13 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
                 speed_m_s: float, q: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
                 tau_command: np.ndarray, estop: bool, state_stamp: float | None,
                 command_stamp: float | None, image_stamp: float | None,
-                workspace: tuple[np.ndarray, np.ndarray] | None = None) -> Reason:
+                workspace: tuple[np.ndarray, np.ndarray] | None = None,
+                joint_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Reason:
     """The most urgent violated limit (NONE if all is well); order = priority.
 
-    ``workspace`` (lower, upper) arrays may be passed to skip converting the config's lists.
+    ``workspace`` (lower, upper) arrays may be passed to skip converting the config's lists, and
+    ``joint_bounds`` = (q_lower + margin, q_upper - margin) to skip recomputing them (the
+    supervisor calls this every millisecond).
     """
     if estop:
         return Reason.ESTOP
@@ -130,8 +133,10 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
         np.asarray(config.workspace_lower_m), np.asarray(config.workspace_upper_m))
     if (p_WP < lower).any() or (p_WP > upper).any():
         return Reason.WORKSPACE
-    margin = config.joint_margin_rad
-    if (q < q_lower + margin).any() or (q > q_upper - margin).any():
+    if joint_bounds is None:
+        margin = config.joint_margin_rad
+        joint_bounds = (q_lower + margin, q_upper - margin)
+    if (q < joint_bounds[0]).any() or (q > joint_bounds[1]).any():
         return Reason.JOINT_LIMIT
     return Reason.NONE
 

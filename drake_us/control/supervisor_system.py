@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -16,16 +17,18 @@ from drake_us.control.safety import (
 
 _log = logging.getLogger(__name__)
 
-# Discrete state layout.
+# The status group (also the ``status`` output).
+_MODE = 0
+_REASON = 1
+_T_TRIGGER = 2
+_FORCE = 3
+_STATUS_SIZE = 4
+# The memory group.
 _TAU = slice(0, 7)
-_MODE = 7
-_REASON = 8
-_T_TRIGGER = 9
-_Q_LATCH = slice(10, 17)
-_DQ_RETRACT = slice(17, 24)
-_FORCE = 24
-_FORCE_RATE = 25
-_SIZE = 26
+_Q_LATCH = slice(7, 14)
+_DQ_RETRACT = slice(14, 21)
+_FORCE_RATE = 21
+_MEMORY_SIZE = 22
 
 
 class SafetySupervisor(LeafSystem):
@@ -75,14 +78,22 @@ class SafetySupervisor(LeafSystem):
         self._state_stamp_port = self.DeclareVectorInputPort("state_timestamp", 1)
         self._command_stamp_port = self.DeclareVectorInputPort("command_timestamp", 1)
         self._image_stamp_port = self.DeclareVectorInputPort("image_timestamp", 1)
-        self._state_index = self.DeclareDiscreteState(_SIZE)
+        # ``status`` is a discrete-state group read out by Drake's (C++) state output port, so
+        # logging it costs no Python call per tick.
+        self._status_index = self.DeclareDiscreteState(_STATUS_SIZE)
+        self._memory_index = self.DeclareDiscreteState(_MEMORY_SIZE)
         self._plant_context_cache = DeclarePlantStateCache(self, self._plant, self._state_port)
         self.DeclarePeriodicDiscreteUpdateEvent(config.period_s, 0.0, self._Update)
-        self._torque_port = self.DeclareVectorOutputPort("iiwa_torque", 7, self._CalcTorque)
-        self.DeclareVectorOutputPort("status", 4, self._CalcStatus,
-                                     prerequisites_of_calc={self.xd_ticket()})
+        self._torque_port = self.DeclareVectorOutputPort(
+            "iiwa_torque", 7, self._CalcTorque,
+            prerequisites_of_calc={self.xd_ticket(),
+                                   self.input_port_ticket(self._command_port.get_index())})
+        self.DeclareStateOutputPort("status", self._status_index)
         self._world = self._plant.world_frame()
         self._tip = robot.tip_frame
+        self._zero3 = np.zeros(3)
+        margin = config.joint_margin_rad
+        self._joint_bounds = (robot.position_lower + margin, robot.position_upper - margin)
 
     def _Optional(self, port, context):
         return float(port.Eval(context)[0]) if port.HasValue(context) else None
@@ -90,50 +101,52 @@ class SafetySupervisor(LeafSystem):
     def _Update(self, context, discrete_state):
         c = self._config
         t = context.get_time()
-        x = context.get_discrete_state(self._state_index).get_value().copy()
+        status = context.get_discrete_state(self._status_index).get_value().copy()
+        x = context.get_discrete_state(self._memory_index).get_value().copy()
         state = self._state_port.Eval(context)
         q, v = state[:7], state[7:]
         pc = self._plant_context_cache.Eval(context)
         plant = self._plant
         X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip)
-        J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, np.zeros(3),
+        J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, self._zero3,
                                               self._world, self._world)
         R_WP = X_WP.rotation().matrix()
         force = ContactForceFromWrench(self._wrench_port.Eval(context), R_WP)
         tau_cmd = self._command_port.Eval(context)
         estop = self._estop_port.HasValue(context) and self._estop_port.Eval(context)[0] > 0.5
-        mode = Mode(int(x[_MODE]))
+        mode = Mode(int(status[_MODE]))
         if t > 0.0:
             alpha = min(c.period_s / c.force_rate_filter_s, 1.0)
-            rate = (force - x[_FORCE]) / c.period_s
+            rate = (force - status[_FORCE]) / c.period_s
             x[_FORCE_RATE] += alpha * (rate - x[_FORCE_RATE])
         reason = CheckLimits(
-            c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP.translation(), speed_m_s=float(np.linalg.norm(J[3:] @ v)),
-            q=q, q_lower=self._robot.position_lower, q_upper=self._robot.position_upper,
-            tau_command=tau_cmd, estop=estop,
+            c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP.translation(),
+            speed_m_s=math.sqrt(_SquaredNorm(J[3:] @ v)), q=q, q_lower=self._robot.position_lower,
+            q_upper=self._robot.position_upper, tau_command=tau_cmd, estop=estop,
             state_stamp=self._Optional(self._state_stamp_port, context),
             command_stamp=self._Optional(self._command_stamp_port, context),
-            image_stamp=self._Optional(self._image_stamp_port, context), workspace=self._workspace)
+            image_stamp=self._Optional(self._image_stamp_port, context), workspace=self._workspace,
+            joint_bounds=self._joint_bounds)
         new_mode = NextMode(mode, reason)
         if new_mode != mode:
-            x[_T_TRIGGER] = t
-            x[_REASON] = reason
+            status[_T_TRIGGER] = t
+            status[_REASON] = reason
             x[_Q_LATCH] = q
             x[_DQ_RETRACT] = (RetractJointStep(J, R_WP, c.retract_distance_m)
                               if new_mode == Mode.RETRACT else 0.0)
             _log.warning("t=%.3f s: safety supervisor %s -> %s: %s (force %.1f N)", t,
                          mode.name, new_mode.name, REASON_TEXT[reason], force)
-        if new_mode == Mode.RETRACT and t - x[_T_TRIGGER] >= c.retract_duration_s:
+        if new_mode == Mode.RETRACT and t - status[_T_TRIGGER] >= c.retract_duration_s:
             # Retract finished: hold where it ended.
             x[_Q_LATCH] = x[_Q_LATCH] + x[_DQ_RETRACT]
             x[_DQ_RETRACT] = 0.0
-            x[_T_TRIGGER] = t
-            x[_REASON] = Reason.RETRACT_DONE
+            status[_T_TRIGGER] = t
+            status[_REASON] = Reason.RETRACT_DONE
             new_mode = Mode.STOPPED
             _log.warning("t=%.3f s: safety supervisor RETRACT -> STOPPED: %s", t,
                          REASON_TEXT[Reason.RETRACT_DONE])
-        x[_MODE] = new_mode
-        x[_FORCE] = force
+        status[_MODE] = new_mode
+        status[_FORCE] = force
         if new_mode == Mode.NOMINAL:
             x[_TAU] = 0.0
         else:
@@ -141,7 +154,7 @@ class SafetySupervisor(LeafSystem):
             dq = x[_DQ_RETRACT]
             if new_mode == Mode.RETRACT:
                 T = c.retract_duration_s
-                s, ds, dds = MinJerk((t - x[_T_TRIGGER]) / T)
+                s, ds, dds = MinJerk((t - status[_T_TRIGGER]) / T)
                 q_t, v_t, a_t = x[_Q_LATCH] + s * dq, ds / T * dq, dds / T**2 * dq
             else:
                 q_t, v_t, a_t = x[_Q_LATCH], np.zeros(7), np.zeros(7)
@@ -149,11 +162,12 @@ class SafetySupervisor(LeafSystem):
             if self._add_gravity:
                 tau = tau - plant.CalcGravityGeneralizedForces(pc)
             x[_TAU] = np.clip(tau, -self._tau_max, self._tau_max)
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+        discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
+        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(x)
 
     def _CalcTorque(self, context, output):
-        x = context.get_discrete_state(self._state_index).get_value()
-        if int(x[_MODE]) == Mode.NOMINAL:
+        mode = context.get_discrete_state(self._status_index).GetAtIndex(_MODE)
+        if int(mode) == Mode.NOMINAL:
             # Pass-through without an extra tick of delay; never beyond the effort limits and
             # never a NaN (a non-finite command becomes zero here and a HOLD at the next tick).
             tau = self._command_port.Eval(context)
@@ -161,11 +175,11 @@ class SafetySupervisor(LeafSystem):
                 tau = np.zeros(7)
             output.SetFromVector(np.clip(tau, -self._tau_max, self._tau_max))
         else:
-            output.SetFromVector(x[_TAU])
+            output.SetFromVector(context.get_discrete_state(self._memory_index).get_value()[_TAU])
 
-    def _CalcStatus(self, context, output):
-        x = context.get_discrete_state(self._state_index).get_value()
-        output.SetFromVector([x[_MODE], x[_REASON], x[_T_TRIGGER], x[_FORCE]])
+
+def _SquaredNorm(a: np.ndarray) -> float:
+    return float(a @ a)
 
 
 def Interventions(times: np.ndarray, status: np.ndarray) -> list[tuple[float, str, str]]:

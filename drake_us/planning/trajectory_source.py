@@ -26,34 +26,34 @@ _ABORTED = 9       # 1 if the descend found no contact (lift off and go home wit
 _CONTACT_T = 10    # time of first contact in the descend, s (-1: none yet)
 _SETTLED_T = 11    # since when the force has been within the settling band, s
 _SIZE = 12
+# The translational part of the command's twist.
+_V_WPD_LINEAR = slice(cmd.V_WPD.start + 3, cmd.V_WPD.stop)
 
 
 class _Table:
-    """A Segment sampled at the control period: command rows looked up, not recomputed."""
+    """A Segment sampled at the control period, laid out as command rows: one tick copies one
+    row instead of evaluating the pose and joint trajectories."""
 
     def __init__(self, segment: Segment, period_s: float):
         n = int(np.floor(segment.duration / period_s)) + 1
         ts = np.minimum(np.arange(n + 1) * period_s, segment.duration)
         self.period = period_s
         self.duration = segment.duration
-        self.p = np.empty((n + 1, 3))
+        # Rows of the command (force and phase fields left zero) and the sampled R_WPd.
+        self.packed = np.zeros((n + 1, cmd.SIZE))
         self.R = np.empty((n + 1, 3, 3))
-        self.V = np.zeros((n + 1, 6))
-        self.q = np.empty((n + 1, 7))
         for k, t in enumerate(ts):
             X = segment.poses.GetPose(t)
-            self.p[k] = X.translation()
             self.R[k] = X.rotation().matrix()
-            if 0.0 < t < segment.duration:
-                self.V[k] = segment.poses.GetVelocity(t)
-            self.q[k] = segment.joints.q(t)
+            V = segment.poses.GetVelocity(t) if 0.0 < t < segment.duration else np.zeros(6)
+            cmd.PackCommand(self.packed[k], X.translation(), self.R[k], V, segment.joints.q(t),
+                            0.0, 0)
         self._last = n
 
-    def Row(self, tau: float):
+    def Index(self, tau: float) -> int:
         """Nearest sample at or before tau (ticks fall on the grid), clamped to the ends."""
         k = int(tau / self.period + 1e-6)
-        k = 0 if k < 0 else (self._last if k > self._last else k)
-        return self.p[k], self.R[k], self.V[k], self.q[k]
+        return 0 if k < 0 else (self._last if k > self._last else k)
 
 
 def _MinJerk(s: float) -> tuple[float, float]:
@@ -78,7 +78,10 @@ class ScanTrajectorySource(LeafSystem):
     ``probe_wrench``: (6,) contact wrench on the probe in W (contact detection ends the descend).
     ``lateral_correction``: (2,) requested offset of the probe along its x and y axes during the
     scan, m (the centering system); blended in with ruckig so the command never jumps.
-    ``command``: see drake_us.planning.command. ``phase``: (1,) the Phase value.
+    ``command``: see drake_us.planning.command; each tick's update computes the command of the
+    next tick, so between ticks the port holds the command for the coming tick (it is a
+    discrete-state group read out by Drake's C++ state output port: reading it at 1 kHz, for
+    the controller and the log, costs no Python call). ``phase``: (1,) the Phase value.
     Phases: approach (home -> above the first pose), descend (along the beam until the force
     reaches ``contact_force_N``, then pressing at the first pose in force control until the force
     has stayed within ``settle_band_N`` of the target for ``settle_time_s``), scan, liftoff, home,
@@ -89,14 +92,10 @@ class ScanTrajectorySource(LeafSystem):
         super().__init__()
         self._plan = plan
         self._config = plan.config
+        self._period = period_s
         self._blender = CorrectionBlender(plan.config.blending, period_s)
         self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
         self._correction_port = self.DeclareVectorInputPort("lateral_correction", 2)
-        self._state_index = self.DeclareDiscreteState(_SIZE)
-        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
-        self._command_port = self.DeclareVectorOutputPort("command", cmd.SIZE, self._CalcCommand)
-        self.DeclareVectorOutputPort("phase", 1, self._CalcPhase,
-                                     prerequisites_of_calc={self.xd_ticket()})
         self._tables = {name: _Table(getattr(plan, name), period_s)
                          for name in ("approach", "scan", "home", "home_from_hover")}
         # Hover and lift poses as the arm reaches them (FK of their IK solutions), so that the
@@ -110,26 +109,46 @@ class ScanTrajectorySource(LeafSystem):
         X_end = plan.scan.poses.GetPose(plan.scan.duration)
         self._p_scan_end = X_end.translation()
         self._lift_vector = self._p_lift - self._p_scan_end
-        self._buffer = np.zeros(cmd.SIZE)
+        self._zero2 = np.zeros(2)
+        x0 = self._InitialState()
+        command0 = np.zeros(cmd.SIZE)
+        self._Command(0.0, x0, command0)
+        self._state_index = self.DeclareDiscreteState(x0)
+        self._command_index = self.DeclareDiscreteState(command0)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
         self.DeclareInitializationDiscreteUpdateEvent(self._Initialize)
+        self._command_port = self.DeclareStateOutputPort("command", self._command_index)
+        self.DeclareVectorOutputPort("phase", 1, self._CalcPhase,
+                                     prerequisites_of_calc={self.xd_ticket()})
 
-    def _Initialize(self, context, discrete_state):
+    @staticmethod
+    def _InitialState() -> np.ndarray:
         x = np.zeros(_SIZE)
         x[_CONTACT_T] = -1.0
+        return x
+
+    def _Initialize(self, context, discrete_state):
+        x = self._InitialState()
+        x[_T0] = context.get_time()
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+        self._Command(context.get_time(), x,
+                      discrete_state.get_mutable_vector(self._command_index).get_mutable_value())
 
     def get_command_output_port(self):
         return self._command_port
 
     # --- the command at time t in the given state --------------------------------------
-    def _Segment(self, out, name: str, tau: float, phase: int, force: float, offset=None):
-        p, R, V, q = self._tables[name].Row(tau)
-        if offset is not None and (offset[0][0] != 0.0 or offset[0][1] != 0.0
-                                   or offset[1][0] != 0.0 or offset[1][1] != 0.0):
-            p = p + R[:, :2] @ offset[0]
-            V = V.copy()
-            V[3:] += R[:, :2] @ offset[1]
-        cmd.PackCommand(out, p, R, V, q, force, phase)
+    def _Segment(self, out, name: str, tau: float, phase: int, force: float, x=None):
+        """The segment's sample at tau; with the state ``x``, shifted by its lateral offset."""
+        table = self._tables[name]
+        k = table.Index(tau)
+        out[:] = table.packed[k]
+        out[cmd.TARGET_FORCE] = force
+        out[cmd.PHASE] = phase
+        if x is not None and x[_OFF_P.start:_OFF_V.stop].any():
+            R_xy = table.R[k][:, :2]
+            out[cmd.P_WPD] += R_xy @ x[_OFF_P]
+            out[_V_WPD_LINEAR] += R_xy @ x[_OFF_V]
 
     def _Line(self, out, R, p0, direction_W, distance, velocity, q_ref, phase, offset=None):
         p = p0 + distance * direction_W
@@ -156,7 +175,7 @@ class ScanTrajectorySource(LeafSystem):
             self._Line(out, self._R_hover, self._p_hover, self._R_hover[:, 2], d, v,
                        plan.q_hover, phase)
         elif phase == Phase.SCAN:
-            self._Segment(out, "scan", tau, phase, c.target_force_N, offset)
+            self._Segment(out, "scan", tau, phase, c.target_force_N, x)
         elif phase == Phase.LIFTOFF:
             s, ds = _MinJerk(tau / c.liftoff_duration_s)
             if x[_ABORTED] > 0.5:
@@ -173,11 +192,6 @@ class ScanTrajectorySource(LeafSystem):
         else:
             name = "home_from_hover" if x[_ABORTED] > 0.5 else "home"
             self._Segment(out, name, self._tables[name].duration, Phase.DONE, 0.0)
-
-    def _CalcCommand(self, context, output):
-        x = context.get_discrete_state(self._state_index).get_value()
-        self._Command(context.get_time(), x, self._buffer)
-        output.SetFromVector(self._buffer)
 
     def _CalcPhase(self, context, output):
         output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_PHASE])
@@ -231,11 +245,12 @@ class ScanTrajectorySource(LeafSystem):
             x[_PHASE] = new_phase
             x[_T0] = t
         # Lateral corrections act during the scan; otherwise they blend back to zero.
-        target = np.zeros(2)
+        target = self._zero2
         if new_phase == Phase.SCAN and self._correction_port.HasValue(context):
             target = self._correction_port.Eval(context)
-        at_rest = not (x[_OFF_V].any() or x[_OFF_A].any())
-        if not (at_rest and np.array_equal(x[_OFF_P], target)):
+        if x[_OFF_V.start:_OFF_A.stop].any() or (x[_OFF_P] != target).any():
             p, v, a = self._blender.Step(x[_OFF_P], x[_OFF_V], x[_OFF_A], target)
             x[_OFF_P], x[_OFF_V], x[_OFF_A] = p, v, a
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+        self._Command(t + self._period, x,
+                      discrete_state.get_mutable_vector(self._command_index).get_mutable_value())
