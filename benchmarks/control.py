@@ -65,7 +65,7 @@ def _StationInContactRealtimeFactor(scenario, scan, logs, duration_s: float = 0.
 
     rows = np.where(logs.phase == 2)[0]
     k = rows[len(rows) // 2]
-    station = MakeScanStation(scenario)
+    station = MakeScanStation(scenario, camera=False)
     builder = DiagramBuilder()
     builder.AddSystem(station)
     torque = builder.AddSystem(ConstantVectorSource(logs.torque[:, k]))

@@ -42,14 +42,16 @@ class ScanDiagram:
 
 def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
                     safety: SafetyConfig | None = None, meshcat=None, lcm=None,
-                    station: Diagram | None = None, add_gravity: bool | None = None
-                    ) -> ScanDiagram:
+                    station: Diagram | None = None, add_gravity: bool | None = None,
+                    with_camera: bool = False) -> ScanDiagram:
     """Builds the closed loop for ``plan`` on the station of ``scenario`` (sim or hardware).
 
     The scenario must drive the iiwa in torque mode (``SimScan`` / ``HardwareScan``). ``station``
     may be given to use a station built elsewhere with the same exported ports (tests), with
     ``add_gravity`` saying whether its torque input needs gravity compensation (default: the
-    station's driver decides, see ``DriverCompensatesGravity``).
+    station's driver decides, see ``DriverCompensatesGravity``). The simulated station is built
+    without its RGB-D camera unless ``with_camera``: nothing in the scan loop reads it, and its
+    renderer would cost the 1 kHz loop about 8 % (see ``MakeScanStation``).
     """
     impedance = impedance or ImpedanceConfig(target_force_N=plan.config.target_force_N)
     safety = safety or SafetyConfig()
@@ -58,7 +60,7 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
         raise DrakeUsError("the controller's and the plan's target forces differ")
     builder = DiagramBuilder()
     if station is None:
-        station = MakeScanStation(scenario, meshcat, lcm=lcm)
+        station = MakeScanStation(scenario, meshcat, lcm=lcm, camera=with_camera)
     builder.AddSystem(station)
     if not station.HasInputPort("iiwa.torque"):
         raise DrakeUsError(

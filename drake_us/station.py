@@ -105,6 +105,7 @@ def MakeScanStation(
     *,
     hardware: bool | None = None,
     lcm: DrakeLcmInterface | None = None,
+    camera: bool = True,
 ) -> Diagram:
     """Builds the station Diagram for ``scenario``.
 
@@ -114,6 +115,10 @@ def MakeScanStation(
       hardware: overrides ``scenario.hardware``: True talks to the real iiwa over LCM.
       lcm: hardware only: the LCM instance to use instead of ``scenario.lcm_buses`` (tests pass
         ``DrakeLcm("memq://")``).
+      camera: simulation only: False leaves the RGB-D camera, its renderer and the ``camera.*``
+        ports out. SceneGraph moves every renderer's geometry whenever the poses change, 1000
+        times a simulated second in the scan loop, whether or not an image is ever read (about
+        8 % of the scan loop's time); the scan diagram does not read the camera.
 
     Any problem with the scenario's files (missing model, bad calibration) is a DrakeUsError.
     """
@@ -121,7 +126,7 @@ def MakeScanStation(
     try:
         if use_hardware:
             return _MakeHardwareStation(scenario, meshcat, lcm)
-        return _MakeSimStation(scenario, meshcat)
+        return _MakeSimStation(scenario, meshcat, camera=camera)
     except RuntimeError as e:
         # Drake reports missing files and malformed models as RuntimeError with a long message.
         text = str(e).strip().splitlines()
@@ -253,7 +258,7 @@ def _CameraPose(scenario: Scenario) -> RigidTransform:
     return calibration.X
 
 
-def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None) -> Diagram:
+def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None, *, camera: bool) -> Diagram:
     control_mode = _ControlMode(scenario)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -293,7 +298,7 @@ def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None) -> Diagram:
         ProbeWrenchFromContact(plant, scene_graph, instances["probe"], scenario.probe.tip_frame)
     )
     builder.Connect(plant.get_contact_results_output_port(), wrench.get_contact_results_input_port())
-    builder.Connect(plant.get_body_poses_output_port(), wrench.get_body_poses_input_port())
+    builder.Connect(scene_graph.get_query_output_port(), wrench.get_query_object_input_port())
     builder.ExportOutput(wrench.get_wrench_output_port(), "probe.wrench")
 
     if scenario.patient.lift_joint:
@@ -307,7 +312,8 @@ def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None) -> Diagram:
         builder.Connect(servo.get_force_output_port(), plant.get_actuation_input_port(patient))
         builder.ExportInput(servo.get_height_input_port(), "patient.lift_height")
 
-    _AddSimCamera(scenario, builder, scene_graph)
+    if camera:
+        _AddSimCamera(scenario, builder, scene_graph)
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")

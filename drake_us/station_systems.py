@@ -5,35 +5,33 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import SceneGraph
-from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
-from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable, ModelInstanceIndex
+from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 
-def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set, geometry_to_body: dict,
-                      p_WQ: np.ndarray) -> np.ndarray:
+def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set,
+                      geometry_ids: set, p_WQ: np.ndarray) -> np.ndarray:
     """Total contact wrench ``[tau; f]`` on a set of bodies about point Q, expressed in W.
 
     Args:
       contact_results: Drake's contact results (hydroelastic and point pairs).
-      body_indices: the BodyIndex values that make up the probe.
-      geometry_to_body: GeometryId -> BodyIndex for every collision geometry of the plant.
+      body_indices: the BodyIndex values that make up the probe (for point contacts).
+      geometry_ids: the collision GeometryIds of those bodies (for hydroelastic contacts).
       p_WQ: (3,) the point the torque is taken about, world frame, metres.
 
     Runs every control tick: the few contacts are summed in plain Python, which for 3-vectors
     is several times faster than numpy's cross/concatenate.
     """
     tx = ty = tz = fx = fy = fz = 0.0
-    qx, qy, qz = float(p_WQ[0]), float(p_WQ[1]), float(p_WQ[2])
+    qx, qy, qz = np.asarray(p_WQ, dtype=float).tolist()
     terms = []
     for i in range(contact_results.num_hydroelastic_contacts()):
         info = contact_results.hydroelastic_contact_info(i)
         surface = info.contact_surface()
         # F_Ac_W acts on the body of geometry M at the surface centroid; N's body gets -F.
-        sign = (1.0 if geometry_to_body.get(surface.id_M()) in body_indices else 0.0) - (
-            1.0 if geometry_to_body.get(surface.id_N()) in body_indices else 0.0
-        )
+        sign = (1.0 if surface.id_M() in geometry_ids else 0.0) - (
+            1.0 if surface.id_N() in geometry_ids else 0.0)
         if sign != 0.0:
             spatial = info.F_Ac_W()
             terms.append((sign, surface.centroid(), spatial.translational(), spatial.rotational()))
@@ -46,8 +44,10 @@ def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set, geomet
         if sign != 0.0:
             terms.append((sign, info.contact_point(), info.contact_force(), None))
     for sign, p_WC, f_W, tau_W in terms:
-        f0, f1, f2 = sign * f_W[0], sign * f_W[1], sign * f_W[2]
-        r0, r1, r2 = p_WC[0] - qx, p_WC[1] - qy, p_WC[2] - qz
+        f0, f1, f2 = f_W.tolist()
+        f0, f1, f2 = sign * f0, sign * f1, sign * f2
+        c0, c1, c2 = p_WC.tolist()
+        r0, r1, r2 = c0 - qx, c1 - qy, c2 - qz
         fx += f0
         fy += f1
         fz += f2
@@ -55,9 +55,10 @@ def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set, geomet
         ty += r2 * f0 - r0 * f2
         tz += r0 * f1 - r1 * f0
         if tau_W is not None:
-            tx += sign * tau_W[0]
-            ty += sign * tau_W[1]
-            tz += sign * tau_W[2]
+            t0, t1, t2 = tau_W.tolist()
+            tx += sign * t0
+            ty += sign * t1
+            tz += sign * t2
     return np.array([tx, ty, tz, fx, fy, fz])
 
 
@@ -69,49 +70,49 @@ class ProbeWrenchFromContact(LeafSystem):
         name: ProbeWrenchFromContact
         input_ports:
         - contact_results
-        - body_poses
+        - query_object
         output_ports:
         - wrench
 
-    ``wrench``: (6,) ``[tau; f]`` on the probe about its tip frame's origin, expressed in W
-    (N m, N). When the probe presses on the patient, ``f`` points out of the patient.
+    ``contact_results``: the plant's. ``query_object``: the SceneGraph's, for the pose of the
+    probe body (one frame, where the plant's ``body_poses`` would convert every body's pose to
+    Python every tick). ``wrench``: (6,) ``[tau; f]`` on the probe about its tip frame's origin,
+    expressed in W (N m, N). When the probe presses on the patient, ``f`` points out of the
+    patient.
     """
 
     def __init__(self, plant: MultibodyPlant, scene_graph: SceneGraph,
                  probe_instance: ModelInstanceIndex, tip_frame_name: str):
         super().__init__()
         tip = plant.GetFrameByName(tip_frame_name, probe_instance)
-        self._tip_body_index = tip.body().index()
-        self._X_BodyTip = tip.GetFixedPoseInBodyFrame()
+        self._tip_body_frame_id = plant.GetBodyFrameIdOrThrow(tip.body().index())
+        self._p_BodyTip = tip.GetFixedPoseInBodyFrame().translation()
         self._probe_bodies = set(plant.GetBodyIndices(probe_instance))
-        self._geometry_to_body = {}
-        for index in range(plant.num_bodies()):
-            body = plant.get_body(BodyIndex(index))
-            for geometry_id in plant.GetCollisionGeometriesForBody(body):
-                self._geometry_to_body[geometry_id] = body.index()
+        self._probe_geometries = {
+            geometry_id for index in self._probe_bodies
+            for geometry_id in plant.GetCollisionGeometriesForBody(plant.get_body(index))}
         self._contact_port = self.DeclareAbstractInputPort(
             "contact_results", AbstractValue.Make(ContactResults())
         )
-        self._poses_port = self.DeclareAbstractInputPort(
-            "body_poses", AbstractValue.Make([RigidTransform()])
-        )
+        self._query_input = self.DeclareAbstractInputPort(
+            "query_object", scene_graph.get_query_output_port().Allocate())
         self._wrench_port = self.DeclareVectorOutputPort("wrench", 6, self._CalcWrench)
 
     def get_contact_results_input_port(self):
         return self._contact_port
 
-    def get_body_poses_input_port(self):
-        return self._poses_port
+    def get_query_object_input_port(self):
+        return self._query_input
 
     def get_wrench_output_port(self):
         return self._wrench_port
 
     def _CalcWrench(self, context, output: BasicVector):
-        X_WBody = self._poses_port.Eval(context)[int(self._tip_body_index)]
-        p_WTip = (X_WBody @ self._X_BodyTip).translation()
+        X_WBody = self._query_input.Eval(context).GetPoseInWorld(self._tip_body_frame_id)
+        p_WTip = X_WBody.multiply(self._p_BodyTip)
         contact_results = self._contact_port.Eval(context)
         output.SetFromVector(
-            SumWrenchOnBodies(contact_results, self._probe_bodies, self._geometry_to_body, p_WTip)
+            SumWrenchOnBodies(contact_results, self._probe_bodies, self._probe_geometries, p_WTip)
         )
 
 

@@ -88,7 +88,7 @@ def _RisingArmStation(scenario):
     wrench = builder.AddSystem(ProbeWrenchFromContact(plant, scene_graph, probe,
                                                       scenario.probe.tip_frame))
     builder.Connect(plant.get_contact_results_output_port(), wrench.get_contact_results_input_port())
-    builder.Connect(plant.get_body_poses_output_port(), wrench.get_body_poses_input_port())
+    builder.Connect(scene_graph.get_query_output_port(), wrench.get_query_object_input_port())
     builder.ExportOutput(wrench.get_wrench_output_port(), "probe.wrench")
     return builder.Build()
 
