@@ -94,11 +94,11 @@ class HybridImpedanceController(LeafSystem):
             target_force_N=target, measured_force_N=measured, force_offset_m=old[_OFFSET],
             was_force_mode=old[_MODE] > 0.5,
             compliant_beam=int(command[cmd.PHASE]) in _COMPLIANT_PHASES, gravity_torque=gravity)
-        discrete_state.get_mutable_vector(self._tau_index).SetFromVector(step.tau)
-        discrete_state.get_mutable_vector(self._force_index).SetAtIndex(0, measured)
-        discrete_state.get_mutable_vector(self._stamp_index).SetAtIndex(0, context.get_time())
-        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(
-            (step.force_offset_m, float(step.limited), float(target > 0.0)))
+        discrete_state.set_value(self._tau_index, step.tau)
+        discrete_state.set_value(self._force_index, [measured])
+        discrete_state.set_value(self._stamp_index, [context.get_time()])
+        discrete_state.set_value(self._memory_index,
+                                 [step.force_offset_m, float(step.limited), float(target > 0.0)])
 
     def _Update(self, context, discrete_state):
         self.UpdateOnce(context, discrete_state)

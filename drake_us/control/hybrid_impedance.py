@@ -199,9 +199,12 @@ class HybridImpedanceLaw:
         # axes' coupling makes lighter than diag(Lambda)). On light axes at slow rates the gains
         # are capped to that (at 1 kHz with the default gains they hardly ever bind).
         m = 1.0 / Lambda_inv.diagonal()
-        if (np.maximum(K_over_cap, D * (1.0 / self._d_cap)) > m).any():
+        # Six comparisons in plain Python: cheaper per tick than a numpy reduction.
+        d_cap = self._d_cap
+        if any(kc > mi or di > d_cap * mi
+               for kc, di, mi in zip(K_over_cap.tolist(), D.tolist(), m.tolist())):
             K = np.minimum(K, self._k_cap * m)
-            D = np.minimum(D, self._d_cap * m)
+            D = np.minimum(D, d_cap * m)
         F = K * e + D * dV
         offset = force_offset_m
         k_beam, e_beam = float(K[5]), float(e[5])
@@ -236,8 +239,8 @@ class HybridImpedanceLaw:
         # the remaining torque.
         tau_acc = tau if gravity_torque is None else tau - gravity_torque
         v_next = v + h * lapack.dpotrs(M_factor, tau_acc)[0]
-        if max(np.abs(tau * self._inv_tau_max).max(),
-               np.abs(v_next * self._inv_v_max).max()) <= 1.0:
+        if all(-1.0 <= x <= 1.0 for x in (tau * self._inv_tau_max).tolist()) and all(
+                -1.0 <= x <= 1.0 for x in (v_next * self._inv_v_max).tolist()):
             return tau, False
         import qpsolvers
         import scipy.sparse

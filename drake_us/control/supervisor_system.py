@@ -162,8 +162,8 @@ class SafetySupervisor(LeafSystem):
             if self._add_gravity:
                 tau = tau - plant.CalcGravityGeneralizedForces(pc)
             x[_TAU] = np.clip(tau, -self._tau_max, self._tau_max)
-        discrete_state.get_mutable_vector(self._status_index).SetFromVector(status)
-        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(x)
+        discrete_state.set_value(self._status_index, status)
+        discrete_state.set_value(self._memory_index, x)
 
     def _CalcTorque(self, context, output):
         mode = context.get_discrete_state(self._status_index).GetAtIndex(_MODE)

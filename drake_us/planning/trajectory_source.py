@@ -130,9 +130,9 @@ class ScanTrajectorySource(LeafSystem):
     def _Initialize(self, context, discrete_state):
         x = self._InitialState()
         x[_T0] = context.get_time()
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+        discrete_state.set_value(self._state_index, x)
         self._Command(context.get_time(), x,
-                      discrete_state.get_mutable_vector(self._command_index).get_mutable_value())
+                      discrete_state.get_mutable_value(self._command_index))
 
     def get_command_output_port(self):
         return self._command_port
@@ -145,7 +145,8 @@ class ScanTrajectorySource(LeafSystem):
         out[:] = table.packed[k]
         out[cmd.TARGET_FORCE] = force
         out[cmd.PHASE] = phase
-        if x is not None and x[_OFF_P.start:_OFF_V.stop].any():
+        if x is not None and (x[_OFF_P.start] or x[_OFF_P.start + 1] or x[_OFF_V.start]
+                              or x[_OFF_V.start + 1]):
             R_xy = table.R[k][:, :2]
             out[cmd.P_WPD] += R_xy @ x[_OFF_P]
             out[_V_WPD_LINEAR] += R_xy @ x[_OFF_V]
@@ -248,9 +249,11 @@ class ScanTrajectorySource(LeafSystem):
         target = self._zero2
         if new_phase == Phase.SCAN and self._correction_port.HasValue(context):
             target = self._correction_port.Eval(context)
-        if x[_OFF_V.start:_OFF_A.stop].any() or (x[_OFF_P] != target).any():
+        # Plain-Python comparisons: cheaper per tick than numpy reductions on 2-vectors.
+        o = x[_OFF_P.start:_OFF_A.stop].tolist()
+        if o[2] or o[3] or o[4] or o[5] or o[0] != target[0] or o[1] != target[1]:
             p, v, a = self._blender.Step(x[_OFF_P], x[_OFF_V], x[_OFF_A], target)
             x[_OFF_P], x[_OFF_V], x[_OFF_A] = p, v, a
-        discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
+        discrete_state.set_value(self._state_index, x)
         self._Command(t + self._period, x,
-                      discrete_state.get_mutable_vector(self._command_index).get_mutable_value())
+                      discrete_state.get_mutable_value(self._command_index))
