@@ -24,7 +24,7 @@ def SumWrenchOnBodies(contact_results: ContactResults, body_indices: set,
     is several times faster than numpy's cross/concatenate.
     """
     tx = ty = tz = fx = fy = fz = 0.0
-    qx, qy, qz = np.asarray(p_WQ, dtype=float).tolist()
+    qx, qy, qz = p_WQ.tolist()
     terms = []
     for i in range(contact_results.num_hydroelastic_contacts()):
         info = contact_results.hydroelastic_contact_info(i)

@@ -78,17 +78,18 @@ class HybridImpedanceController(LeafSystem):
         F_W = self._wrench_port.Eval(context)
         pc = self._plant_context_cache.Eval(context)
         plant = self._plant
-        X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip)
+        # [R_WP | p_WP] in one call: each pybind call counts at 1 kHz.
+        X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip).GetAsMatrix34()
         J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, self._zero3,
                                               self._world, self._world)
         M = plant.CalcMassMatrix(pc)
         gravity = -plant.CalcGravityGeneralizedForces(pc) if self._add_gravity else None
-        R_WP = X_WP.rotation().matrix()
+        R_WP = X_WP[:, :3]
         measured = ContactForceFromWrench(F_W, R_WP)
         old = context.get_discrete_state(self._memory_index).get_value()
         target = float(command[cmd.TARGET_FORCE])
         step = self._law.Update(
-            q=x[:7], v=x[7:], R_WP=R_WP, p_WP=X_WP.translation(), J_WP_W=J, M=M,
+            q=x[:7], v=x[7:], R_WP=R_WP, p_WP=X_WP[:, 3], J_WP_W=J, M=M,
             R_WPd=command[cmd.R_WPD].reshape(3, 3), p_WPd=command[cmd.P_WPD],
             V_WPd_W=command[cmd.V_WPD], q_posture=command[cmd.Q_REF], force_mode=target > 0.0,
             target_force_N=target, measured_force_N=measured, force_offset_m=old[_OFFSET],

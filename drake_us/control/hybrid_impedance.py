@@ -100,7 +100,9 @@ def ContactForceFromWrench(F_W: np.ndarray, R_WP: np.ndarray) -> float:
 
     The tissue pushes the probe back along -z of P, so the pressing force is ``-f . z_P``.
     """
-    return -float(F_W[3] * R_WP[0, 2] + F_W[4] * R_WP[1, 2] + F_W[5] * R_WP[2, 2])
+    fx, fy, fz = F_W[3:].tolist()
+    zx, zy, zz = R_WP[:, 2].tolist()
+    return -(fx * zx + fy * zy + fz * zz)
 
 
 @dataclasses.dataclass

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import typing
 
 import numpy as np
@@ -110,9 +111,8 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
                 joint_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> Reason:
     """The most urgent violated limit (NONE if all is well); order = priority.
 
-    ``workspace`` (lower, upper) arrays may be passed to skip converting the config's lists, and
-    ``joint_bounds`` = (q_lower + margin, q_upper - margin) to skip recomputing them (the
-    supervisor calls this every millisecond).
+    ``workspace`` (lower, upper) and ``joint_bounds`` = (q_lower + margin, q_upper - margin), as
+    arrays or lists, may be passed precomputed (the supervisor calls this every millisecond).
     """
     if estop:
         return Reason.ESTOP
@@ -125,20 +125,30 @@ def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndar
         return Reason.STALE_COMMAND
     if image_stamp is not None and t - image_stamp > config.image_deadline_s:
         return Reason.STALE_IMAGE
-    if not np.isfinite(tau_command).all():
+    # The vector checks compare plain floats: on 3- and 7-vectors, once per millisecond, that is
+    # cheaper than numpy's reductions (and NaN fails every comparison, so it is caught too).
+    if not all(map(math.isfinite, np.asarray(tau_command, dtype=float).tolist())):
         return Reason.BAD_COMMAND
     if speed_m_s > config.speed_limit_m_s:
         return Reason.SPEED_LIMIT
     lower, upper = workspace if workspace is not None else (
-        np.asarray(config.workspace_lower_m), np.asarray(config.workspace_upper_m))
-    if (p_WP < lower).any() or (p_WP > upper).any():
+        config.workspace_lower_m, config.workspace_upper_m)
+    if not _Within(p_WP, lower, upper):
         return Reason.WORKSPACE
     if joint_bounds is None:
         margin = config.joint_margin_rad
-        joint_bounds = (q_lower + margin, q_upper - margin)
-    if (q < joint_bounds[0]).any() or (q > joint_bounds[1]).any():
+        joint_bounds = (np.asarray(q_lower) + margin, np.asarray(q_upper) - margin)
+    if not _Within(q, *joint_bounds):
         return Reason.JOINT_LIMIT
     return Reason.NONE
+
+
+def _Within(x, lower, upper) -> bool:
+    """lower <= x <= upper elementwise (False for NaN); the bounds as arrays or lists."""
+    lower = lower.tolist() if isinstance(lower, np.ndarray) else lower
+    upper = upper.tolist() if isinstance(upper, np.ndarray) else upper
+    return all(lo <= xi <= hi for xi, lo, hi in zip(
+        np.asarray(x, dtype=float).tolist(), lower, upper))
 
 
 def NextMode(mode: Mode, reason: Reason) -> Mode:

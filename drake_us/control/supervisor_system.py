@@ -69,8 +69,9 @@ class SafetySupervisor(LeafSystem):
         self._plant = robot.plant
         self._add_gravity = add_gravity
         self._tau_max = robot.effort_limit
-        self._workspace = (np.asarray(config.workspace_lower_m, float),
-                           np.asarray(config.workspace_upper_m, float))
+        # Bounds as plain lists: CheckLimits compares floats (see safety.py).
+        self._workspace = ([float(b) for b in config.workspace_lower_m],
+                           [float(b) for b in config.workspace_upper_m])
         self._command_port = self.DeclareVectorInputPort("torque_command", 7)
         self._state_port = self.DeclareVectorInputPort("iiwa_state", 14)
         self._wrench_port = self.DeclareVectorInputPort("probe_wrench", 6)
@@ -93,7 +94,8 @@ class SafetySupervisor(LeafSystem):
         self._tip = robot.tip_frame
         self._zero3 = np.zeros(3)
         margin = config.joint_margin_rad
-        self._joint_bounds = (robot.position_lower + margin, robot.position_upper - margin)
+        self._joint_bounds = ((robot.position_lower + margin).tolist(),
+                              (robot.position_upper - margin).tolist())
 
     def _Optional(self, port, context):
         return float(port.Eval(context)[0]) if port.HasValue(context) else None
@@ -107,10 +109,10 @@ class SafetySupervisor(LeafSystem):
         q, v = state[:7], state[7:]
         pc = self._plant_context_cache.Eval(context)
         plant = self._plant
-        X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip)
+        X_WP = plant.CalcRelativeTransform(pc, self._world, self._tip).GetAsMatrix34()
         J = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, self._tip, self._zero3,
                                               self._world, self._world)
-        R_WP = X_WP.rotation().matrix()
+        R_WP = X_WP[:, :3]
         force = ContactForceFromWrench(self._wrench_port.Eval(context), R_WP)
         tau_cmd = self._command_port.Eval(context)
         estop = self._estop_port.HasValue(context) and self._estop_port.Eval(context)[0] > 0.5
@@ -120,7 +122,7 @@ class SafetySupervisor(LeafSystem):
             rate = (force - status[_FORCE]) / c.period_s
             x[_FORCE_RATE] += alpha * (rate - x[_FORCE_RATE])
         reason = CheckLimits(
-            c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP.translation(),
+            c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP[:, 3],
             speed_m_s=math.sqrt(_SquaredNorm(J[3:] @ v)), q=q, q_lower=self._robot.position_lower,
             q_upper=self._robot.position_upper, tau_command=tau_cmd, estop=estop,
             state_stamp=self._Optional(self._state_stamp_port, context),

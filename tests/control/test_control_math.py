@@ -138,6 +138,15 @@ def test_check_limits_each_reason_and_priority():
     assert _Check(p_WP=np.array([0.6, -0.2, 0.0])) == Reason.WORKSPACE
     assert _Check(q=np.array([1.99, 0, 0, 0, 0, 0, 0])) == Reason.JOINT_LIMIT
     assert _Check(tau_command=np.full(7, np.nan)) == Reason.BAD_COMMAND
+    # A non-finite measurement is outside every bound, never inside.
+    assert _Check(p_WP=np.array([0.6, np.nan, 0.3])) == Reason.WORKSPACE
+    assert _Check(q=np.array([0, 0, np.nan, 0, 0, 0, 0])) == Reason.JOINT_LIMIT
+    # The supervisor passes its bounds precomputed, as lists: the same answers.
+    c = SafetyConfig()
+    lists = dict(workspace=(list(c.workspace_lower_m), list(c.workspace_upper_m)),
+                 joint_bounds=([-2.0] * 7, [2.0] * 7))
+    assert _Check(**lists) == Reason.NONE
+    assert _Check(q=np.array([0, 0, 0, 2.01, 0, 0, 0]), **lists) == Reason.JOINT_LIMIT
 
 
 def test_modes_only_escalate():
