@@ -8,8 +8,9 @@ of the controller system on live scan states), toppra_ms (toppra on the full sca
 realtime_factor (simulated / wall time of the whole closed loop, approach to home),
 scan_phase_realtime_factor (the same over the in-contact scan phase alone), force_rms_N and force_max_err_N
 (scan phase), tangential_rms_mm, orientation_rms_deg, and station_in_contact_realtime_factor:
-the station alone (no controller, constant torque) stepping from a mid-scan state, the ceiling
-that the hydroelastic contact leaves for the closed loop. Timings on a shared machine are noisy.
+the station alone (no controller, constant torque, no camera, as the scan loop builds it)
+stepping from a mid-scan state, the ceiling that the hydroelastic contact leaves for the closed
+loop. Timings on a shared machine are noisy.
 """
 
 from __future__ import annotations

@@ -20,10 +20,10 @@ LCM); hardware quirks are handled inside, not by users of the station.
     - iiwa.torque_measured
     - iiwa.torque_external
     - probe.wrench
-    - camera.rgb_image
-    - camera.depth_image
-    - camera.label_image (simulation only)
-    - camera.X_BC
+    - camera.rgb_image (not in simulation with camera=False)
+    - camera.depth_image (idem)
+    - camera.label_image (simulation only; idem)
+    - camera.X_BC (idem)
     - query_object (simulation only)
     - contact_results (simulation only)
     - body_poses (simulation only)

@@ -44,6 +44,17 @@ def test_sim_variant_holds_home(scenario_file, name):
     np.testing.assert_allclose(station.GetOutputPort("probe.wrench").Eval(context), 0, atol=1e-6)
 
 
+def test_sim_station_without_camera(scenario_file):
+    """The scan loop's station: no camera or renderer, the same robot and wrench ports."""
+    scenario = LoadScenario(filename=scenario_file, scenario_name="SimScan")
+    station = MakeScanStation(scenario, camera=False)
+    for port in COMMON_PORTS:
+        assert station.HasOutputPort(port) == (not port.startswith("camera.")), port
+    assert not station.HasOutputPort("camera.label_image")
+    query = station.GetOutputPort("query_object").Eval(station.CreateDefaultContext())
+    assert query.inspector().num_geometries() > 0
+
+
 @pytest.mark.parametrize("name", HARDWARE_VARIANTS)
 def test_hardware_variant_has_the_same_ports(scenario_file, name):
     scenario = LoadScenario(filename=scenario_file, scenario_name=name)

@@ -70,7 +70,9 @@ def _TipPositions(scenario, logs):
 def test_smoke_short_scan_holds_target_force():
     scenario = _Scenario()
     plan = _ShortPlan(scenario)
-    logs, _ = SimulateScan(scenario, plan, end_time_s=5.5)
+    logs, diagram = SimulateScan(scenario, plan, end_time_s=5.5)
+    # The loop never reads the RGB-D camera, so its station is built without one.
+    assert not diagram.station.HasOutputPort("camera.rgb_image")
     scan = logs.phase == Phase.SCAN
     assert scan.sum() > 500, "the scan phase was not reached"
     metrics = MeasureScan(scenario, logs)
