@@ -4,8 +4,10 @@ Every pose is solved with the previous solution as the initial guess and as the 
 quadratic cost, so consecutive solutions stay on one branch (no elbow or wrist flips); the first
 pose is seeded from the home posture. Redundancy (the iiwa's 7th DoF, the elbow's swivel) is
 resolved by that cost: the first pose keeps the elbow near the home posture (a weak pull), every
-later one where the previous sample put it. Joint limits are tightened by a margin, and the arm's links (not the probe, which must touch)
-are kept a minimum distance from the table and the patient.
+later one where the previous sample put it. Joint limits are tightened by a margin, and the arm's
+links (not the probe, which must touch) are kept a minimum distance from the table and the
+patient. The free-space moves between home and the path are straight lines in joint space;
+:meth:`PathIk.MoveClearance` checks them densely, probe included.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ class IkConfig:
     joint_margin_rad: float = 0.087
     # Minimum distance of the arm's links from the table and the patient, m.
     min_clearance_m: float = 0.01
+    # Free-space moves (home -> approach, lift-off -> home), checked at joint steps of at most
+    # move_check_step_rad: every arm link and the probe keep this far from the table and the
+    # patient, m. (The IK poses at their ends already keep min_clearance_m for the links.)
+    move_clearance_m: float = 0.005
+    move_check_step_rad: float = 0.02
     # Largest joint change between consecutive path samples, rad; more means a branch flip.
     max_joint_step_rad: float = 0.25
     # Weight of the pull toward the home posture relative to the pull toward the seed, for a
@@ -74,6 +81,13 @@ class PathIk:
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(base, _Geoms(table)))
         manager.Apply(CollisionFilterDeclaration().ExcludeWithin(_Geoms(iiwa)))
         self._diagram = builder.Build()
+        self._scene_graph = scene_graph
+        # A second context for the free-space moves, where the probe counts too: away from the
+        # path it must not touch the patient or the table either.
+        self._move_context = self._diagram.CreateDefaultContext()
+        scene_graph.collision_filter_manager(
+            scene_graph.GetMyMutableContextFromRoot(self._move_context)).Apply(
+                CollisionFilterDeclaration().AllowBetween(_Geoms(probe), _Geoms(patient, table)))
         self._plant = plant
         self._tip = tip
         self._iiwa = iiwa
@@ -133,6 +147,29 @@ class PathIk:
             out.append(q)
             q_prev = q
         return np.array(out)
+
+    def MoveClearance(self, q_path: np.ndarray) -> tuple[float, np.ndarray]:
+        """Smallest distance (m) between the arm + probe and the table + patient along the
+        joint-space polyline ``q_path`` (N, 7), checked at joint steps of at most
+        ``config.move_check_step_rad``, and the configuration where it occurs. Negative =
+        penetration. Distances beyond ``config.move_clearance_m`` read as that value."""
+        q_path = np.asarray(q_path, dtype=float)
+        limit = self.config.move_clearance_m
+        plant_context = self._plant.GetMyMutableContextFromRoot(self._move_context)
+        sg_context = self._scene_graph.GetMyContextFromRoot(self._move_context)
+        query_port = self._scene_graph.get_query_output_port()
+        worst, q_worst = limit, q_path[0]
+        for q0, q1 in zip(q_path[:-1], q_path[1:]):
+            n = max(int(np.ceil(np.max(np.abs(q1 - q0)) / self.config.move_check_step_rad)), 1)
+            for s in np.linspace(0.0, 1.0, n + 1):
+                q = q0 + s * (q1 - q0)
+                self._plant.SetPositions(plant_context, self._iiwa, q)
+                pairs = query_port.Eval(sg_context).ComputeSignedDistancePairwiseClosestPoints(
+                    limit)
+                d = min((p.distance for p in pairs), default=limit)
+                if d < worst:
+                    worst, q_worst = d, q
+        return worst, q_worst
 
     def TipPoses(self, q_path: np.ndarray) -> list[RigidTransform]:
         """(N, 7) -> N probe-tip poses X_WP."""

@@ -3,8 +3,9 @@
 ``PlanScan`` turns a probe-pose path into timed trajectories for the phases approach (home ->
 above the first pose), descend (along the beam until contact, closed online), scan (the path at
 the scan speed), lift off and home. Every check that can refuse the request (NaN poses, an
-unreachable pose, a target force above the safety limit, infeasible timing) runs here, so a bad
-request raises DrakeUsError before a single command reaches the robot.
+unreachable pose, a target force above the safety limit, a free-space move that would sweep the
+arm or probe through the table or patient, infeasible timing) runs here, so a bad request raises
+DrakeUsError before a single command reaches the robot.
 """
 
 from __future__ import annotations
@@ -134,13 +135,25 @@ def PlanScan(scenario, poses: list[RigidTransform], config: ScanConfig, *,
     q_lift = ik.Solve(X_lift, q_scan[-1])
     if q_lift is None:
         raise DrakeUsError("the lift-off pose after the last path pose is unreachable")
-    ik_s = time.perf_counter() - start
     q_home = ik.home
+    moves = {"approach (home to above the first pose)": _JointLine(q_home, q_hover),
+             "return (lift-off pose to home)": _JointLine(q_lift, q_home),
+             "return (approach pose to home)": _JointLine(q_hover, q_home)}
+    for name, q_line in moves.items():
+        clearance, _ = ik.MoveClearance(q_line)
+        if clearance < config.ik.move_clearance_m:
+            raise DrakeUsError(
+                f"the {name} move would bring the arm or probe within {clearance * 1e3:.1f} mm of"
+                f" the table or patient (at least {config.ik.move_clearance_m * 1e3:.0f} mm is "
+                "kept): move the patient or the home posture")
+    ik_s = time.perf_counter() - start
     timing = config.timing
-    approach = _Segment(ik, _JointLine(q_home, q_hover), timing, config.approach_speed_m_s)
+    approach = _Segment(ik, moves["approach (home to above the first pose)"], timing,
+                        config.approach_speed_m_s)
     scan = _Segment(ik, q_scan, timing, timing.scan_speed_m_s)
-    home = _Segment(ik, _JointLine(q_lift, q_home), timing, config.approach_speed_m_s)
-    home_from_hover = _Segment(ik, _JointLine(q_hover, q_home), timing, config.approach_speed_m_s)
+    home = _Segment(ik, moves["return (lift-off pose to home)"], timing, config.approach_speed_m_s)
+    home_from_hover = _Segment(ik, moves["return (approach pose to home)"], timing,
+                               config.approach_speed_m_s)
     # The benchmark's figure: toppra on the full scan path.
     toppra_s = scan.joints.solve_time_s
     return ScanPlan(config=config, q_home=q_home, approach=approach, X_WP_hover=X_hover,

@@ -93,3 +93,26 @@ def test_plan_phases_are_consistent(scenario, ik):
     length = 0.18
     assert plan.scan.duration >= length / plan.config.timing.scan_speed_m_s
     assert plan.toppra_s < 1.0
+
+
+def test_free_space_moves_keep_arm_and_probe_clear(scenario, ik):
+    poses = _ArmPath(scenario)
+    plan = PlanScan(scenario, poses, ScanConfig(), force_limit_N=15.0, ik=ik)
+    # Home -> above the first pose: nothing within 5 mm, probe included. (Planning checked it.)
+    assert ik.MoveClearance(np.linspace(plan.q_home, plan.q_hover, 20))[0] == pytest.approx(
+        ik.config.move_clearance_m)
+    # A move that ends with the lens 2 cm into the arm is seen, between the checked samples too.
+    X0 = poses[0]
+    X_in = RigidTransform(X0.rotation(), X0.translation() + 0.02 * X0.rotation().matrix()[:, 2])
+    q_in = ik.Solve(X_in, plan.q_hover, with_collision=False)
+    clearance, q_worst = ik.MoveClearance(np.array([plan.q_hover, q_in]))
+    assert clearance < -0.01
+    assert np.allclose(q_worst, q_in)
+
+
+def test_plan_refuses_a_free_space_move_through_the_patient(scenario, ik):
+    # An "approach" pose 2 cm inside the arm: the IK alone (which lets the probe touch) accepts
+    # it, the move check does not.
+    with pytest.raises(DrakeUsError, match="approach .* move would bring the arm or probe"):
+        PlanScan(scenario, _ArmPath(scenario), ScanConfig(hover_distance_m=-0.02),
+                 force_limit_N=15.0, ik=ik)
