@@ -86,7 +86,7 @@ class ProbeWrenchFromContact(LeafSystem):
         super().__init__()
         tip = plant.GetFrameByName(tip_frame_name, probe_instance)
         self._tip_body_frame_id = plant.GetBodyFrameIdOrThrow(tip.body().index())
-        self._X_BodyTip = tip.GetFixedPoseInBodyFrame()
+        self._p_BodyTip = tip.GetFixedPoseInBodyFrame().translation()
         self._probe_bodies = set(plant.GetBodyIndices(probe_instance))
         self._probe_geometries = {
             geometry_id for index in self._probe_bodies
@@ -108,10 +108,11 @@ class ProbeWrenchFromContact(LeafSystem):
         return self._wrench_port
 
     def _CalcWrench(self, context, output: BasicVector):
-        X_WBody = self._query_input.Eval(context).GetPoseInWorld(self._tip_body_frame_id)
-        # Composing transforms stays in C++ (multiply() on a point goes through a Python
-        # shape-matching wrapper).
-        p_WTip = (X_WBody @ self._X_BodyTip).translation()
+        # [R | p] of the probe body in W in one pybind call (RigidTransform's multiply() and @ go
+        # through a Python shape-matching wrapper, which at 1 kHz costs more than the product).
+        X_WBody = self._query_input.Eval(context).GetPoseInWorld(
+            self._tip_body_frame_id).GetAsMatrix34()
+        p_WTip = X_WBody[:, :3] @ self._p_BodyTip + X_WBody[:, 3]
         contact_results = self._contact_port.Eval(context)
         output.SetFromVector(
             SumWrenchOnBodies(contact_results, self._probe_bodies, self._probe_geometries, p_WTip)

@@ -69,6 +69,7 @@ class SafetySupervisor(LeafSystem):
         self._plant = robot.plant
         self._add_gravity = add_gravity
         self._tau_max = robot.effort_limit
+        self._neg_tau_max = -robot.effort_limit
         # Bounds as plain lists: CheckLimits compares floats (see safety.py).
         self._workspace = ([float(b) for b in config.workspace_lower_m],
                            [float(b) for b in config.workspace_upper_m])
@@ -173,9 +174,10 @@ class SafetySupervisor(LeafSystem):
             # Pass-through without an extra tick of delay; never beyond the effort limits and
             # never a NaN (a non-finite command becomes zero here and a HOLD at the next tick).
             tau = self._command_port.Eval(context)
-            if not np.isfinite(tau).all():
+            # A sum is finite only if every entry is (torques are far from overflowing it).
+            if not math.isfinite(float(tau.sum())):
                 tau = np.zeros(7)
-            output.SetFromVector(np.clip(tau, -self._tau_max, self._tau_max))
+            output.SetFromVector(np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max))
         else:
             output.SetFromVector(context.get_discrete_state(self._memory_index).get_value()[_TAU])
 

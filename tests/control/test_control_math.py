@@ -168,3 +168,18 @@ def test_retract_step_moves_back_along_beam(robot, kin):
     d_P = X.rotation().matrix().T @ (X2.translation() - X.translation())
     assert d_P[2] == pytest.approx(-0.03, abs=1e-3)
     assert np.linalg.norm(d_P[:2]) < 1e-3
+
+
+def test_supervisor_passes_torque_through_clipped_and_never_nan(robot):
+    from drake_us.control.supervisor_system import SafetySupervisor
+    supervisor = SafetySupervisor(robot, SafetyConfig(), add_gravity=False)
+    context = supervisor.CreateDefaultContext()
+    port = supervisor.GetOutputPort("iiwa_torque")
+    command = supervisor.GetInputPort("torque_command")
+    tau = np.linspace(-1000.0, 1000.0, 7)
+    command.FixValue(context, tau)
+    np.testing.assert_array_equal(port.Eval(context),
+                                  np.clip(tau, -robot.effort_limit, robot.effort_limit))
+    for bad in (np.nan, np.inf, -np.inf):
+        command.FixValue(context, np.r_[np.ones(6), bad])
+        np.testing.assert_array_equal(port.Eval(context), np.zeros(7))
