@@ -2,8 +2,9 @@
 
 Later stages (perception, registration, centering) plug in here. The diagram exports inputs
 ``estop`` (1,), ``lateral_correction`` (2,), ``state_timestamp`` / ``image_timestamp`` (1,) for
-the supervisor's watchdogs, outputs ``phase`` (1,) and ``supervisor_status`` (4,), and logs (every control tick) the command, the measured state, the
-supervisor's status, the phase and the beam-axis contact force.
+the supervisor's watchdogs, outputs ``phase`` (1,) and ``supervisor_status`` (4,), and logs every
+control tick the command, the measured state, the beam-axis contact force, the supervisor's
+status and the torque sent to the robot (``tick_log``, see ``TICK_LOG_FIELDS``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from drake_us.control.controller_system import HybridImpedanceController
 from drake_us.control.hybrid_impedance import ImpedanceConfig, ValidateImpedanceConfig
@@ -33,11 +34,28 @@ class ScanDiagram:
     source: ScanTrajectorySource
     controller: HybridImpedanceController
     supervisor: SafetySupervisor
-    command_log: VectorLogSink      # (27,) trajectory-source command
-    state_log: VectorLogSink        # (14,) iiwa.state_estimated
-    force_log: VectorLogSink        # (1,) beam-axis contact force from probe.wrench, N
-    status_log: VectorLogSink       # (4,) supervisor status
-    torque_log: VectorLogSink       # (7,) torque sent to the robot
+    # One row per control tick: the fields of TICK_LOG_FIELDS side by side (one logger for all,
+    # through a C++ Multiplexer: five loggers cost five publish events per millisecond).
+    tick_log: VectorLogSink
+
+
+# Name, width and meaning of the tick log's fields, in order.
+TICK_LOG_FIELDS = (
+    ("command", 27),   # trajectory-source command (drake_us.planning.command)
+    ("state", 14),     # iiwa.state_estimated
+    ("force", 1),      # beam-axis contact force from probe.wrench, N
+    ("status", 4),     # supervisor status
+    ("torque", 7),     # torque sent to the robot, N m
+)
+
+
+def TickLogSlices() -> dict:
+    """Field name -> row slice of the tick log."""
+    out, start = {}, 0
+    for name, width in TICK_LOG_FIELDS:
+        out[name] = slice(start, start + width)
+        start += width
+    return out
 
 
 def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
@@ -98,15 +116,16 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
             builder.ExportInput(port, port.get_name())
     builder.ExportOutput(source.GetOutputPort("phase"), "phase")
     builder.ExportOutput(supervisor.GetOutputPort("status"), "supervisor_status")
-    period = impedance.period_s
-    logs = dict(
-        command_log=LogVectorOutput(source.GetOutputPort("command"), builder, period),
-        state_log=LogVectorOutput(state, builder, period),
-        force_log=LogVectorOutput(controller.GetOutputPort("measured_force"), builder, period),
-        status_log=LogVectorOutput(supervisor.GetOutputPort("status"), builder, period),
-        torque_log=LogVectorOutput(supervisor.GetOutputPort("iiwa_torque"), builder, period),
-    )
+    mux = builder.AddSystem(Multiplexer([width for _, width in TICK_LOG_FIELDS]))
+    mux.set_name("tick_log_fields")
+    sources = dict(command=source.GetOutputPort("command"), state=state,
+                   force=controller.GetOutputPort("measured_force"),
+                   status=supervisor.GetOutputPort("status"),
+                   torque=supervisor.GetOutputPort("iiwa_torque"))
+    for i, (name, _) in enumerate(TICK_LOG_FIELDS):
+        builder.Connect(sources[name], mux.get_input_port(i))
+    tick_log = LogVectorOutput(mux.get_output_port(), builder, impedance.period_s)
     diagram = builder.Build()
     diagram.set_name("ScanDiagram")
     return ScanDiagram(diagram=diagram, station=station, source=source, controller=controller,
-                       supervisor=supervisor, **logs)
+                       supervisor=supervisor, tick_log=tick_log)

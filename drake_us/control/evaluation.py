@@ -16,7 +16,7 @@ from drake_us.control.safety import Mode, SafetyConfig
 from drake_us.planning import command as cmd
 from drake_us.planning.command import PHASE_NAMES, Phase
 from drake_us.planning.scan_plan import ScanPlan
-from drake_us.scan_diagram import MakeScanDiagram, ScanDiagram
+from drake_us.scan_diagram import MakeScanDiagram, ScanDiagram, TickLogSlices
 
 
 @dataclasses.dataclass
@@ -48,18 +48,15 @@ class ScanLogs:
 
 def CollectLogs(scan: ScanDiagram, context, wall_s: float) -> ScanLogs:
     """The logs of ``scan`` from the simulator's root ``context``."""
-    command = scan.command_log.FindLog(context)
-    n = command.data().shape[1]
-    status = scan.status_log.FindLog(context).data()[:, :n]
-    phase = command.data()[cmd.PHASE].copy()
+    log = scan.tick_log.FindLog(context)
+    data, rows = log.data(), TickLogSlices()
+    command, status = data[rows["command"]], data[rows["status"]]
+    phase = command[cmd.PHASE].copy()
     phase[status[0] == Mode.RETRACT] = Phase.RETRACT
     return ScanLogs(
-        t=command.sample_times(), phase=phase,
-        force_N=scan.force_log.FindLog(context).data()[0, :n],
-        target_N=command.data()[cmd.TARGET_FORCE], command=command.data(),
-        state=scan.state_log.FindLog(context).data()[:, :n], status=status,
-        torque=scan.torque_log.FindLog(context).data()[:, :n], wall_s=wall_s,
-        sim_s=context.get_time())
+        t=log.sample_times(), phase=phase, force_N=data[rows["force"]][0],
+        target_N=command[cmd.TARGET_FORCE], command=command, state=data[rows["state"]],
+        status=status, torque=data[rows["torque"]], wall_s=wall_s, sim_s=context.get_time())
 
 
 def SimulateScan(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
