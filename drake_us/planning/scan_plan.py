@@ -136,24 +136,25 @@ def PlanScan(scenario, poses: list[RigidTransform], config: ScanConfig, *,
     if q_lift is None:
         raise DrakeUsError("the lift-off pose after the last path pose is unreachable")
     q_home = ik.home
-    moves = {"approach (home to above the first pose)": _JointLine(q_home, q_hover),
-             "return (lift-off pose to home)": _JointLine(q_lift, q_home),
-             "return (approach pose to home)": _JointLine(q_hover, q_home)}
-    for name, q_line in moves.items():
+    approach_line = _JointLine(q_home, q_hover)
+    home_line = _JointLine(q_lift, q_home)
+    home_from_hover_line = _JointLine(q_hover, q_home)
+    for what, q_line in (("approach (home to above the first pose)", approach_line),
+                         ("return (lift-off pose to home)", home_line),
+                         ("return (approach pose to home)", home_from_hover_line)):
         clearance, _ = ik.MoveClearance(q_line)
         if clearance < config.ik.move_clearance_m:
             raise DrakeUsError(
-                f"the {name} move would bring the arm or probe within {clearance * 1e3:.1f} mm of"
+                f"the {what} move would bring the arm or probe within {clearance * 1e3:.1f} mm of"
                 f" the table or patient (at least {config.ik.move_clearance_m * 1e3:.0f} mm is "
                 "kept): move the patient or the home posture")
     ik_s = time.perf_counter() - start
     timing = config.timing
-    approach = _Segment(ik, moves["approach (home to above the first pose)"], timing,
-                        config.approach_speed_m_s)
+    speed = config.approach_speed_m_s
+    approach = _Segment(ik, approach_line, timing, speed)
     scan = _Segment(ik, q_scan, timing, timing.scan_speed_m_s)
-    home = _Segment(ik, moves["return (lift-off pose to home)"], timing, config.approach_speed_m_s)
-    home_from_hover = _Segment(ik, moves["return (approach pose to home)"], timing,
-                               config.approach_speed_m_s)
+    home = _Segment(ik, home_line, timing, speed)
+    home_from_hover = _Segment(ik, home_from_hover_line, timing, speed)
     # The benchmark's figure: toppra on the full scan path.
     toppra_s = scan.joints.solve_time_s
     return ScanPlan(config=config, q_home=q_home, approach=approach, X_WP_hover=X_hover,

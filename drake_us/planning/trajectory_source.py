@@ -56,6 +56,15 @@ class _Table:
         return 0 if k < 0 else (self._last if k > self._last else k)
 
 
+def _ApplyLateralOffset(out: np.ndarray, R_WPd: np.ndarray, x: np.ndarray) -> None:
+    """Shifts the command ``out`` by the lateral offset held in the source state ``x``: its
+    position and velocity along the commanded probe's x and y axes (columns of ``R_WPd``)."""
+    if x[_OFF_P.start] or x[_OFF_P.start + 1] or x[_OFF_V.start] or x[_OFF_V.start + 1]:
+        R_xy = R_WPd[:, :2]
+        out[cmd.P_WPD] += R_xy @ x[_OFF_P]
+        out[_V_WPD_LINEAR] += R_xy @ x[_OFF_V]
+
+
 def _MinJerk(s: float) -> tuple[float, float]:
     """Minimum-jerk blend 0 -> 1 over s in [0, 1]: value and derivative w.r.t. s."""
     s = min(max(s, 0.0), 1.0)
@@ -145,26 +154,20 @@ class ScanTrajectorySource(LeafSystem):
         out[:] = table.packed[k]
         out[cmd.TARGET_FORCE] = force
         out[cmd.PHASE] = phase
-        if x is not None and (x[_OFF_P.start] or x[_OFF_P.start + 1] or x[_OFF_V.start]
-                              or x[_OFF_V.start + 1]):
-            R_xy = table.R[k][:, :2]
-            out[cmd.P_WPD] += R_xy @ x[_OFF_P]
-            out[_V_WPD_LINEAR] += R_xy @ x[_OFF_V]
+        if x is not None:
+            _ApplyLateralOffset(out, table.R[k], x)
 
-    def _Line(self, out, R, p0, direction_W, distance, velocity, q_ref, phase, offset=None):
-        p = p0 + distance * direction_W
+    def _Line(self, out, R, p0, direction_W, distance, velocity, q_ref, phase, x=None):
         V = np.zeros(6)
         V[3:] = velocity * direction_W
-        if offset is not None:
-            p = p + R[:, :2] @ offset[0]
-            V[3:] += R[:, :2] @ offset[1]
-        cmd.PackCommand(out, p, R, V, q_ref, 0.0, phase)
+        cmd.PackCommand(out, p0 + distance * direction_W, R, V, q_ref, 0.0, phase)
+        if x is not None:
+            _ApplyLateralOffset(out, R, x)
 
     def _Command(self, t: float, x: np.ndarray, out: np.ndarray) -> None:
         plan, c = self._plan, self._config
         phase = int(x[_PHASE])
         tau = t - x[_T0]
-        offset = (x[_OFF_P], x[_OFF_V])
         if phase == Phase.APPROACH:
             self._Segment(out, "approach", tau, phase, 0.0)
         elif phase == Phase.DESCEND and x[_CONTACT_T] >= 0.0:
@@ -187,7 +190,7 @@ class ScanTrajectorySource(LeafSystem):
                 R = self._R_lift
                 dist = float(np.linalg.norm(self._lift_vector))
                 self._Line(out, R, self._p_scan_end, self._lift_vector / dist, dist * s,
-                           dist * ds / c.liftoff_duration_s, plan.q_scan[-1], phase, offset)
+                           dist * ds / c.liftoff_duration_s, plan.q_scan[-1], phase, x)
         elif phase == Phase.HOME:
             self._Segment(out, "home_from_hover" if x[_ABORTED] > 0.5 else "home", tau, phase, 0.0)
         else:
