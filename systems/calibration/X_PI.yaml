@@ -4,9 +4,9 @@
 parent: "P"
 child: "I"
 date: "2026-12-12"
-method: "design value (array centred on the probe tip)"
+method: "design value (the 38.4 mm array, 128 x 0.3 mm, centred on the probe tip)"
 residual_m: 0.0
 num_points: 0
 X_parent_child:
-  translation: [-0.02, 0.0, 0.0]
+  translation: [-0.0192, 0.0, 0.0]
   rotation: !Rpy { deg: [90.0, 0.0, 0.0] }
