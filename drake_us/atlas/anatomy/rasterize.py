@@ -172,6 +172,13 @@ def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
         if not np.any(near):
             continue
         j = np.flatnonzero(near)
+        # Only points near the vessel's centre in the cross-section go to the exact 3D distance
+        # query (the rasteriser's candidate rule): the query is what costs per ultrasound frame.
+        cu, cw = model._VesselUW(vessel, sg[j])
+        margin = radius + 1.0e-3
+        j = j[(np.abs(uu[j] - cu) < margin) & (np.abs(w[j] - cw) < margin)]
+        if j.size == 0:
+            continue
         dist, _ = tree.query(p_A[idx[j]], distance_upper_bound=radius + 1e-6)
         sub[j[dist < radius]] = LABELS[name]
     out[idx] = sub
