@@ -1,0 +1,156 @@
+"""Every parameter of the segmentation stage, as dataclasses loadable from YAML.
+
+``LoadSegmentationConfig(path)`` reads a YAML file through ``pydrake.common.yaml.yaml_load_typed``;
+keys left out keep the defaults documented here. Example::
+
+    network:
+      features: [64, 128, 256, 512, 1024]   # the authors' wide configuration
+      input_size_px: 256
+    train:
+      epochs: 2
+      max_frames: 1000
+    centering:
+      sigma: 0.8
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
+
+import dataclasses as dc
+from pathlib import Path
+
+from drake_us.errors import DrakeUsError
+
+
+@dc.dataclass
+class NetworkConfig:
+    """Architecture of both networks (U-Net and OF-UNet share the encoder-decoder)."""
+
+    # Channels of the encoder levels, finest first; the last one is the bottleneck. The authors'
+    # code uses [64, 128, 256, 512, 1024]; the default is 8x narrower to run at > 30 frames/s on
+    # two CPU cores (measured against the wide one in the README).
+    features: list[int] = dc.field(default_factory=lambda: [8, 16, 32, 64, 128])
+    # Channels m that an OF-A module encodes the features to before concatenating the mask map.
+    attention_channels: int = 16
+    # Groups of the GroupNorm in each conv block (clipped to divide the channel count).
+    norm_groups: int = 8
+    # Side of the square network input, px: frames are resampled to it and masks back to the
+    # frame size (128 keeps the radial artery, about 15 px wide at 256, at about 8 px).
+    input_size_px: int = 128
+    # Dropout probability in the bottleneck block.
+    dropout: float = 0.0
+
+
+@dc.dataclass
+class FlowConfig:
+    """The optical flow between consecutive frames (OpenCV DIS)."""
+
+    # "dis" (OpenCV DIS) or "zero" (no motion: the previous mask as is).
+    method: str = "dis"
+    # DIS preset: "ultrafast", "fast" or "medium".
+    preset: str = "ultrafast"
+
+
+@dc.dataclass
+class TrainConfig:
+    """Training schedule, perturbation of the previous mask and augmentation."""
+
+    # Passes over the training frames.
+    epochs: int = 6
+    # Frames per optimiser step.
+    batch_size: int = 16
+    # Adam's initial learning rate (the paper's 1e-3).
+    learning_rate: float = 1e-3
+    # The learning rate is divided by ten when the loss changed by less than this ...
+    plateau_delta: float = 1e-4
+    # ... for this many successive steps (the paper: 1e-4 over ten steps).
+    plateau_steps: int = 10
+    # Floor of the learning rate.
+    min_learning_rate: float = 1e-6
+    # At most this many training frames (0 = all); a random subset, fixed by the seed.
+    max_frames: int = 0
+    # Seed of torch, numpy and the frame order.
+    seed: int = 0
+    # torch threads (the shared 2-core machine).
+    threads: int = 2
+    # Probability that the previous mask is dropped (empty prior: the artery enters the view).
+    prior_drop_prob: float = 0.15
+    # Largest shift of the previous mask before it is warped, px at the network input.
+    prior_shift_px: float = 6.0
+    # Probability that the previous mask is eroded or dilated by 1..2 px.
+    prior_morph_prob: float = 0.5
+    # Probability that the previous mask is replaced by a disk at a random place (a lost track).
+    prior_wrong_prob: float = 0.05
+    # Probability of each image augmentation (applied alike to both frames of a pair).
+    augment_prob: float = 0.5
+    # Range of the gain factor on the grey values.
+    gain_range: list[float] = dc.field(default_factory=lambda: [0.6, 1.4])
+    # Range of the gamma exponent (changes the apparent dynamic range).
+    gamma_range: list[float] = dc.field(default_factory=lambda: [0.6, 1.6])
+    # Largest Gaussian blur sigma, px at the network input.
+    max_blur_px: float = 1.2
+    # Largest standard deviation of additive Gaussian noise, grey levels of 255.
+    max_noise: float = 12.0
+    # Range of the displayed depth as a fraction of the frame (< 1 crops the bottom off).
+    depth_range: list[float] = dc.field(default_factory=lambda: [0.75, 1.0])
+    # Save a checkpoint every this many steps (and at every epoch's end).
+    checkpoint_every: int = 200
+    # Validation frames evaluated after each epoch (0 = none).
+    val_frames: int = 300
+
+
+@dc.dataclass
+class CenteringConfig:
+    """The image-feedback centering law (paper Sec. IV-D)."""
+
+    # Decay sigma of the extrapolated correction per waypoint (0.5 < sigma < 1; 1 = no decay);
+    # a waypoint is a frame.
+    sigma: float = 0.8
+    # Read the image against where the probe was when it was taken (replaying the trajectory
+    # source's ruckig blend) instead of where it was asked to be; false = the paper's literal form,
+    # which overshoots or keeps a bias with the blend's lag (see centering.py).
+    lag_compensation: bool = True
+    # Offsets of the artery from the image centre below this are not corrected (no dithering), m.
+    dead_band_m: float = 0.0003
+    # Frames in a row without the artery that stop the scan.
+    max_lost_frames: int = 15
+    # Largest total lateral correction, m (beyond it the correction is clipped).
+    max_correction_m: float = 0.015
+    # A component must overlap (or lie within this distance of) the previous track to continue it, m.
+    track_gate_m: float = 0.004
+
+
+@dc.dataclass
+class SegmentationConfig:
+    """The segmentation stage: networks, flow, training, centering."""
+
+    network: NetworkConfig = dc.field(default_factory=NetworkConfig)
+    flow: FlowConfig = dc.field(default_factory=FlowConfig)
+    train: TrainConfig = dc.field(default_factory=TrainConfig)
+    centering: CenteringConfig = dc.field(default_factory=CenteringConfig)
+
+
+def LoadSegmentationConfig(path=None) -> SegmentationConfig:
+    """The defaults, or ``path`` (YAML) over them; one error line when the file is wrong."""
+    if path is None:
+        return SegmentationConfig()
+    from pydrake.common.yaml import yaml_load_typed
+
+    path = Path(path)
+    if not path.is_file():
+        raise DrakeUsError(f"segmentation config not found: {path}")
+    try:
+        config = yaml_load_typed(schema=SegmentationConfig, filename=str(path),
+                                 defaults=SegmentationConfig())
+    except RuntimeError as e:
+        raise DrakeUsError(f"{path} is not a valid segmentation config: {str(e).splitlines()[0]}") from None
+    ValidateNetworkConfig(config.network)
+    return config
+
+
+def ValidateNetworkConfig(config: NetworkConfig) -> None:
+    if len(config.features) < 2 or any(int(f) <= 0 for f in config.features):
+        raise DrakeUsError(f"network.features must list >= 2 positive channel counts, got {config.features}.")
+    levels = len(config.features) - 1
+    if config.input_size_px <= 0 or config.input_size_px % (2 ** levels):
+        raise DrakeUsError(f"network.input_size_px must be a positive multiple of {2 ** levels} "
+                           f"for {levels + 1} levels, got {config.input_size_px}.")

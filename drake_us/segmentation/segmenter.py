@@ -1,0 +1,104 @@
+"""Frame-by-frame artery segmentation and tracking: the functional core of prediction and of
+the ArterySegmenter system.
+
+:func:`SegmentFrame` takes one frame and the previous :class:`TrackState` and returns the mask and
+the next state; the OF-UNet feeds on its own previous output (warped by the flow, Eq. 1), the
+U-Net ignores it. The network runs at ``input_size_px`` and its probabilities are resampled back
+to the frame's size.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import cv2
+import numpy as np
+import torch
+
+from drake_us.errors import DrakeUsError
+from drake_us.segmentation.config import FlowConfig, NetworkConfig
+from drake_us.segmentation.flow import MakeFlow, OpticalFlow, WarpMask
+from drake_us.segmentation.networks import OFUNet, UNet
+
+
+@dc.dataclass
+class TrackState:
+    """What carries over from one frame to the next (at the network's input size S)."""
+
+    frame: np.ndarray | None = None  # (S, S) uint8, the previous frame resampled
+    mask: np.ndarray | None = None   # (S, S) bool, the previous output
+
+
+def CheckFrame(frame) -> np.ndarray:
+    """A frame must be (H, W) uint8 grey; raises DrakeUsError otherwise."""
+    if not isinstance(frame, np.ndarray):
+        raise DrakeUsError(f"a frame must be a numpy array, got {type(frame).__name__}.")
+    if frame.dtype != np.uint8:
+        raise DrakeUsError(f"a frame must be 8-bit (uint8), got {frame.dtype}.")
+    if frame.ndim != 2:
+        raise DrakeUsError(f"a frame must have one channel (H, W), got shape {frame.shape}.")
+    if min(frame.shape) < 8:
+        raise DrakeUsError(f"a frame must be at least 8 x 8 pixels, got {frame.shape}.")
+    return frame
+
+
+def Resample(frame: np.ndarray, size_px: int) -> np.ndarray:
+    """(H, W) uint8 -> (S, S) uint8 (area averaging when shrinking)."""
+    if frame.shape == (size_px, size_px):
+        return frame
+    shrink = frame.shape[0] >= size_px and frame.shape[1] >= size_px
+    return cv2.resize(frame, (size_px, size_px), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+class Segmenter:
+    """A trained network with its flow; :meth:`Step` segments one frame.
+
+    ``threads``: torch threads used by the network (None leaves torch's setting).
+    """
+
+    def __init__(self, model: str, network: NetworkConfig, net: UNet, *, flow: OpticalFlow | None = None,
+                 flow_config: FlowConfig | None = None, threshold: float = 0.5):
+        self.model = model
+        self.network = network
+        self.net = net.eval()
+        self.uses_prior = isinstance(net, OFUNet)
+        self.flow = flow if flow is not None else MakeFlow(flow_config or FlowConfig())
+        self.threshold = threshold
+        self.size = int(network.input_size_px)
+
+    @classmethod
+    def FromCheckpoint(cls, path, *, model: str | None = None, **kwargs) -> "Segmenter":
+        from drake_us.segmentation.checkpoint import LoadNetwork
+
+        name, network, net = LoadNetwork(path, model=model)
+        return cls(name, network, net, **kwargs)
+
+    def Prior(self, small: np.ndarray, state: TrackState) -> np.ndarray:
+        """The previous mask moved to this frame, (S, S) float32 (zeros without a previous frame)."""
+        if state.frame is None or state.mask is None or not state.mask.any():
+            return np.zeros((self.size, self.size), np.float32)
+        return WarpMask(state.mask, self.flow.Calc(state.frame, small))
+
+    def Step(self, frame: np.ndarray, state: TrackState | None = None) -> tuple[np.ndarray, TrackState]:
+        """frame (H, W) uint8 -> (mask (H, W) bool at the frame's size, next TrackState)."""
+        frame = CheckFrame(frame)
+        state = state or TrackState()
+        small = Resample(frame, self.size)
+        image = torch.from_numpy(small).float().div_(255.0)[None, None]
+        prior = None
+        if self.uses_prior:
+            prior = torch.from_numpy(self.Prior(small, state))[None, None]
+        with torch.inference_mode():
+            prob = torch.sigmoid(self.net(image, prior))[0, 0].numpy()
+        small_mask = prob > self.threshold
+        if frame.shape != prob.shape:
+            prob = cv2.resize(prob, (frame.shape[1], frame.shape[0]), interpolation=cv2.INTER_LINEAR)
+        return prob > self.threshold, TrackState(frame=small, mask=small_mask)
+
+    def Sequence(self, frames) -> list[np.ndarray]:
+        """Masks (H, W) bool of an iterable of frames, in order, each step feeding the next."""
+        state, out = TrackState(), []
+        for frame in frames:
+            mask, state = self.Step(frame, state)
+            out.append(mask)
+        return out

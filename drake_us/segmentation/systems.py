@@ -1,0 +1,183 @@
+"""Drake shells: :class:`ArterySegmenter` (frames -> tracked artery) and :class:`CenteringSystem`
+(tracked artery -> the scan diagram's ``lateral_correction``)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from drake_us.errors import DrakeUsError
+from drake_us.planning.blending import BlendingConfig
+from drake_us.segmentation import centering as law
+from drake_us.segmentation.centering import CenteringLaw, TrackComponent
+from drake_us.segmentation.config import CenteringConfig
+from drake_us.segmentation.segmenter import Segmenter, TrackState
+
+_log = logging.getLogger(__name__)
+
+# A frame whose grey values spread less than this is blank (probe in the air, frozen grabber).
+BLANK_STD = 2.0
+
+
+@dc.dataclass
+class SegmenterState:
+    """The ArterySegmenter's abstract state: the track and the last outputs."""
+
+    track: TrackState = dc.field(default_factory=TrackState)
+    mask: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 0), bool))
+    centroid: np.ndarray = dc.field(default_factory=lambda: np.full(2, np.nan))
+    visible: bool = False
+    message: str = "no frame yet"
+
+
+def _AsArray(frame):
+    """numpy (H, W) from a numpy array or a pydrake Image (ImageGray8U: (H, W, 1))."""
+    if hasattr(frame, "data") and hasattr(frame, "width") and not isinstance(frame, np.ndarray):
+        frame = np.asarray(frame.data)
+    frame = np.asarray(frame)
+    if frame.ndim == 3 and frame.shape[2] == 1:
+        frame = frame[:, :, 0]
+    return frame
+
+
+class ArterySegmenter(LeafSystem):
+    """Segments and tracks the target artery in every frame (U-Net or OF-UNet).
+
+    .. pydrake_system::
+
+        name: ArterySegmenter
+        input_ports:
+        - ultrasound.image
+        output_ports:
+        - mask
+        - centroid
+        - visible
+
+    ``ultrasound.image``: abstract, the B-mode frame as a numpy (H, W) uint8 array (a pydrake
+    ``ImageGray8U`` is accepted too). It is read once per ``period_s`` (the frame rate) in an
+    unrestricted update; the track (previous frame and mask for the OF-UNet) lives in abstract
+    state. ``mask``: abstract (H, W) bool of the tracked artery; ``centroid``: (2,) column, row of
+    the tracked component, px (NaN when not visible); ``visible``: (1,) 1 when it is. A frame of
+    the wrong type, dtype or channel count, or a blank frame, gives visible 0 and a logged reason,
+    never a crash.
+    """
+
+    def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0):
+        super().__init__()
+        self._segmenter = segmenter
+        self._gate_px = gate_px
+        self._image_port = self.DeclareAbstractInputPort("ultrasound.image",
+                                                         AbstractValue.Make(np.zeros((0, 0), np.uint8)))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(SegmenterState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._Segment)
+        ticket = {self.abstract_state_ticket(self._state_index)}
+        self._mask_port = self.DeclareAbstractOutputPort(
+            "mask", lambda: AbstractValue.Make(np.zeros((0, 0), bool)), self._CalcMask, prerequisites_of_calc=ticket)
+        self._centroid_port = self.DeclareVectorOutputPort("centroid", 2, self._CalcCentroid,
+                                                           prerequisites_of_calc=ticket)
+        self._visible_port = self.DeclareVectorOutputPort("visible", 1, self._CalcVisible,
+                                                          prerequisites_of_calc=ticket)
+
+    def _State(self, context) -> SegmenterState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _Segment(self, context, state):
+        old = self._State(context)
+        new = SegmenterState(track=old.track, centroid=np.full(2, np.nan))
+        if not self._image_port.HasValue(context):
+            new.message = "no image connected"
+        else:
+            try:
+                frame = _AsArray(self._image_port.Eval(context))
+                if frame.size and frame.ndim == 2 and frame.dtype == np.uint8 and frame.std() < BLANK_STD:
+                    new.message = "blank frame"
+                    new.mask = np.zeros(frame.shape, bool)
+                else:
+                    mask, new.track = self._segmenter.Step(frame, old.track)
+                    uv = TrackComponent(mask, old.centroid, self._gate_px)
+                    new.mask = mask
+                    if uv is not None:
+                        new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
+                    else:
+                        new.message = "no artery in the frame"
+            except DrakeUsError as e:
+                new.message = str(e)
+        if new.message and new.message != old.message:
+            _log.info("t=%.3f s: %s", context.get_time(), new.message)
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _CalcMask(self, context, output):
+        output.set_value(self._State(context).mask)
+
+    def _CalcCentroid(self, context, output):
+        output.SetFromVector(self._State(context).centroid)
+
+    def _CalcVisible(self, context, output):
+        output.SetAtIndex(0, 1.0 if self._State(context).visible else 0.0)
+
+
+class CenteringSystem(LeafSystem):
+    """Keeps the tracked artery under the probe: the paper's sigma^k rule (centering.py).
+
+    .. pydrake_system::
+
+        name: CenteringSystem
+        input_ports:
+        - centroid
+        - visible
+        - phase (optional)
+        output_ports:
+        - lateral_correction
+        - stop
+
+    ``centroid`` (2,) px and ``visible`` (1,) from the ArterySegmenter; ``phase`` (1,) the
+    trajectory source's phase (corrections only while it is ``scan``; unconnected: always).
+    ``lateral_correction``: (2,) offset along +x, +y of the probe, m, for the scan diagram's
+    input of that name. ``stop``: (1,) 1 once ``max_lost_frames`` frames in a row had no artery
+    (the reason is logged). Updated once per ``period_s``; everything lives in discrete state.
+    """
+
+    def __init__(self, config: CenteringConfig, X_PI, image_width_px: int, pixel_spacing_x_m: float, *,
+                 period_s: float = 1 / 30, blending: BlendingConfig | None = None,
+                 blend_period_s: float = 0.001, scan_phase: int | None = None):
+        super().__init__()
+        R_PI = X_PI.rotation().matrix() if hasattr(X_PI, "rotation") else np.asarray(X_PI)
+        self._law = CenteringLaw(config, R_PI, image_width_px, pixel_spacing_x_m, blending=blending,
+                                 blend_period_s=blend_period_s)
+        if scan_phase is None:
+            from drake_us.planning.command import Phase
+            scan_phase = int(Phase.SCAN)
+        self._scan_phase = scan_phase
+        self._centroid_port = self.DeclareVectorInputPort("centroid", 2)
+        self._visible_port = self.DeclareVectorInputPort("visible", 1)
+        self._phase_port = self.DeclareVectorInputPort("phase", 1)
+        self._state_index = self.DeclareDiscreteState(law.InitialState())
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
+        self._correction_port = self.DeclareVectorOutputPort(
+            "lateral_correction", 2, self._CalcCorrection, prerequisites_of_calc={self.xd_ticket()})
+        self._stop_port = self.DeclareVectorOutputPort("stop", 1, self._CalcStop,
+                                                       prerequisites_of_calc={self.xd_ticket()})
+
+    def _Update(self, context, discrete_state):
+        x = context.get_discrete_state(self._state_index).get_value()
+        active = True
+        if self._phase_port.HasValue(context):
+            active = int(round(self._phase_port.Eval(context)[0])) == self._scan_phase
+        uv = self._centroid_port.Eval(context)
+        visible = self._visible_port.Eval(context)[0] > 0.5
+        x_new, reason = self._law.Update(x, context.get_time(), None, active=active,
+                                         centroid_uv=np.asarray(uv) if visible else np.full(2, np.nan))
+        if reason and x[law.STOPPED] < 0.5:
+            _log.warning("%s", reason)
+        discrete_state.set_value(self._state_index, x_new)
+
+    def _CalcCorrection(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[law.OUT])
+
+    def _CalcStop(self, context, output):
+        output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[law.STOPPED])
