@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from drake_us.segmentation import centering as law
+from drake_us.segmentation.centering import CenteringLaw, TrackComponent
+from drake_us.segmentation.config import CenteringConfig
+
+from segmentation_loop import RunLoop, SX, W, X_PI
+
+
+def _Settle(t, x, a, tol=0.5e-3):
+    """First time after which |a - x| stays within tol (inf if never)."""
+    bad = np.nonzero(np.abs(a - x) > tol)[0]
+    if not len(bad):
+        return 0.0
+    return t[bad[-1] + 1] if bad[-1] + 1 < len(t) else np.inf
+
+
+def test_segmentation_centering_reaches_artery_4mm_beside_path():
+    t, x, stop = RunLoop(CenteringConfig(), artery_x_m=0.004, duration_s=4.0)
+    assert _Settle(t, x, 0.004) < 2.0
+    assert np.max(x) - 0.004 < 0.5e-3  # no overshoot beyond the tolerance
+    assert abs(x[-1] - 0.004) < 0.5e-3 and stop == 0
+    t, x, _ = RunLoop(CenteringConfig(), artery_x_m=-0.004, duration_s=3.0)
+    assert _Settle(t, x, -0.004) < 2.0
+
+
+def test_segmentation_centering_sigma_one_overshoots_without_lag_model():
+    # The paper's literal rule read against the image alone: with sigma = 1 it integrates the
+    # part of the correction still in flight and overshoots; sigma = 0.8 damps it.
+    c1 = CenteringConfig(sigma=1.0, lag_compensation=False)
+    c8 = CenteringConfig(sigma=0.8, lag_compensation=False)
+    t, x1, _ = RunLoop(c1, duration_s=3.0)
+    _, x8, _ = RunLoop(c8, duration_s=3.0)
+    over1, over8 = np.max(x1) - 0.004, np.max(x8) - 0.004
+    assert over1 > 1.5e-3
+    assert over8 < over1
+
+
+def test_segmentation_centering_blank_frames_hold_then_stop():
+    c = CenteringConfig(max_lost_frames=15)
+    t, x, stop = RunLoop(c, duration_s=3.0, blank_after_s=1.0)
+    held = x[t >= 1.2]
+    # a blank frame never moves the probe: after the blend in flight the offset is constant
+    assert np.ptp(held[held.size // 2:]) < 1e-9
+    assert stop == 1.0
+    t, x, stop = RunLoop(c, duration_s=1.0, blank_after_s=0.0)
+    assert np.max(np.abs(x)) == 0.0 and stop == 1.0
+
+
+def test_segmentation_centering_dead_band_and_track():
+    cl = CenteringLaw(CenteringConfig(), X_PI.rotation().matrix(), W, SX)
+    x = law.InitialState()
+    # an artery 1 px off centre (0.15 mm < dead band): no correction
+    x, _ = cl.Update(x, 0.0, None, centroid_uv=np.array([W / 2 - 0.5 + 1, 100.0]))
+    assert np.all(x[law.OUT] == 0)
+    x, _ = cl.Update(x, 1 / 30, None, centroid_uv=np.array([W / 2 - 0.5 + 20, 100.0]))
+    assert np.isclose(x[law.OUT][0], 20 * SX) and x[law.OUT][1] == 0
+    # the tracked component, not the biggest blob
+    mask = np.zeros((64, 64), bool)
+    mask[10:14, 10:14] = True   # the track
+    mask[40:60, 40:60] = True   # a bigger vein
+    assert np.allclose(TrackComponent(mask, (11.0, 11.0), 5.0), (11.5, 11.5))
+    assert np.allclose(TrackComponent(mask, (np.nan, np.nan), 5.0), (49.5, 49.5))
+    assert TrackComponent(mask, (30.0, 5.0), 3.0) is None
