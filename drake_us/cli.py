@@ -21,6 +21,7 @@ _COMMAND_MODULES = (
     "drake_us.registration.commands",
     "drake_us.control.commands",
     "drake_us.segmentation.commands",
+    "drake_us.reconstruction.commands",
 )
 
 
