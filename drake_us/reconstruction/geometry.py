@@ -127,15 +127,17 @@ class CrossSectioner:
         x1, y1 = (q1 - c) @ e1, (q1 - c) @ e2
         x2, y2 = (q2 - c) @ e1, (q2 - c) @ e2
         w = x1 * y2 - x2 * y1
+        # Positive for outward winding; the sign is the same for every segment of a consistently
+        # wound mesh, so either winding gives the area and centroid.
         area = 0.5 * w.sum()
         perimeter = np.linalg.norm(q2 - q1, axis=1).sum()
         gap = np.linalg.norm((q2 - q1).sum(axis=0))
-        valid = bool(area > 0 and gap < 1e-3 * perimeter + 1e-9 and not cap.any())
-        if area <= 0:
+        if abs(area) <= 1e-18:
             return 0.0, c.copy(), False
+        valid = bool(gap < 1e-3 * perimeter + 1e-9 and not cap.any())
         cx = np.sum((x1 + x2) * w) / (6 * area)
         cy = np.sum((y1 + y2) * w) / (6 * area)
-        return float(area), c + cx * e1 + cy * e2, valid
+        return float(abs(area)), c + cx * e1 + cy * e2, valid
 
 
 def ResampleCurve(p: np.ndarray, spacing_m: float, smoothing_m: float = 0.0) -> np.ndarray:
