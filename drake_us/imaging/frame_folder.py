@@ -26,6 +26,7 @@ import csv
 import dataclasses
 import json
 import math
+import typing
 from pathlib import Path
 
 import cv2
@@ -55,7 +56,7 @@ class ImageGeometry:
     # Image height in pixels (rows, along the beam = +y of I).
     height_px: int = 256
     # Pixel spacing [sx, sy], metres: column pitch along the array, row pitch along depth.
-    pixel_spacing_m: list = dataclasses.field(default_factory=lambda: [38.4e-3 / 256, 45e-3 / 256])
+    pixel_spacing_m: typing.List[float] = dataclasses.field(default_factory=lambda: [38.4e-3 / 256, 45e-3 / 256])
 
     def PixelCentres_I(self) -> tuple[np.ndarray, np.ndarray]:
         """x (W,) of the column centres and y (H,) of the row centres in I, metres."""

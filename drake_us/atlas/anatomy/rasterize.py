@@ -174,7 +174,17 @@ def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
         j = np.flatnonzero(near)
         # Only points near the vessel's centre in the cross-section go to the exact 3D distance
         # query (the rasteriser's candidate rule): the query is what costs per ultrasound frame.
-        cu, cw = model._VesselUW(vessel, sg[j])
+        # The centre is a smooth function of sigma, tabulated every 0.1 mm for large batches: its
+        # error (nanometres) is nothing against the 1 mm candidate margin, so labels are unchanged.
+        sj = sg[j]
+        lo, hi = float(sj.min()), float(sj.max())
+        n_tab = int((hi - lo) / 1.0e-4) + 2
+        if n_tab < j.size // 4:
+            s_tab = np.linspace(lo, hi, n_tab)
+            cu_t, cw_t = model._VesselUW(vessel, s_tab)
+            cu, cw = np.interp(sj, s_tab, cu_t), np.interp(sj, s_tab, cw_t)
+        else:
+            cu, cw = model._VesselUW(vessel, sj)
         margin = radius + 1.0e-3
         j = j[(np.abs(uu[j] - cu) < margin) & (np.abs(w[j] - cw) < margin)]
         if j.size == 0:

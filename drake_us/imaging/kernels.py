@@ -1,0 +1,98 @@
+"""The simulator's per-pixel loops, compiled with numba (fused: no temporary images).
+
+Pure functions on arrays; ``bmode.py`` documents what they compute. Hashes are MurmurHash3's 32-bit
+finaliser on uint64 arithmetic masked to 32 bits.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_M32 = np.uint64(0xFFFFFFFF)
+
+
+@numba.njit(cache=True, inline="always")
+def _Fmix32(h):
+    h &= 0xFFFFFFFF
+    h ^= h >> 16
+    h = (h * 0x85EBCA6B) & 0xFFFFFFFF
+    h ^= h >> 13
+    h = (h * 0xC2B2AE35) & 0xFFFFFFFF
+    h ^= h >> 16
+    return h
+
+
+@numba.njit(cache=True, inline="always")
+def _Cell(value, inv_cell):
+    # Two's-complement wrap of the (possibly negative) cell index to 32 bits.
+    return np.int64(np.floor(value * inv_cell)) & 0xFFFFFFFF
+
+
+@numba.njit(cache=True, parallel=True, fastmath=True)
+def SourceField(c_along, c_u, c_w, d_along, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
+                echo_amp, spec_amp, phase_re, phase_im, ox, oz, out_re, out_im):
+    """Echo sources on the simulation grid (nz, nx), written into out_re / out_im.
+
+    c_along, c_u, c_w: (nz, nx) tissue coordinates of the central slice, m; d_along: (nz, nx)
+    d(c_along)/d(elevation); offsets: (S,) elevation offsets, m; weights: (nz, S) elevation weights;
+    table_re/_im: (T,) complex Gaussian table, T a power of two; echo_amp, spec_amp: (H, W) diffuse
+    and specular amplitudes on the output grid (nearest-upsampled by ox, oz; specular echoes on
+    the first simulation row of each output row); phase_re/_im: (nz,) round-trip phase per row.
+    """
+    nz, nx = c_along.shape
+    S = offsets.shape[0]
+    mask = table_re.shape[0] - 1
+    for k in numba.prange(nz):
+        ko = k // oz
+        first_row = (k % oz) == 0
+        for i in range(nx):
+            io = i // ox
+            a = echo_amp[ko, io]
+            sr = 0.0
+            si = 0.0
+            if a != 0.0:
+                base = _Fmix32(_Fmix32(_Cell(c_w[k, i], inv_cell) + seed) ^ ((_Cell(c_u[k, i], inv_cell) * 0x9E3779B1) & 0xFFFFFFFF))
+                for j in range(S):
+                    ia = _Cell(c_along[k, i] + offsets[j] * d_along[k, i], inv_along)
+                    idx = _Fmix32(base ^ ((ia * 0x27D4EB2F) & 0xFFFFFFFF)) & mask
+                    w = weights[k, j]
+                    sr += w * table_re[idx]
+                    si += w * table_im[idx]
+                sr *= a
+                si *= a
+            if first_row:
+                s = spec_amp[ko, io]
+                if s != 0.0:
+                    sr += s * phase_re[k]
+                    si += s * phase_im[k]
+            out_re[k, i] = sr
+            out_im[k, i] = si
+
+
+@numba.njit(cache=True, parallel=True, fastmath=True)
+def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env):
+    """Adds noise, takes the envelope, blanks uncoupled columns and averages down to (H, W).
+
+    r, i: (nz, nx) IQ; noise: (N,) standard normals; offset: where this frame's noise starts in it;
+    noise_rows: (nz,) noise amplitude per row; coupled_cols: (W,) bool; out_env: (H, W).
+    Returns nothing; the full-resolution envelope overwrites r.
+    """
+    nz, nx = r.shape
+    H, W = out_env.shape
+    n = nz * nx
+    for k in numba.prange(nz):
+        g = noise_rows[k]
+        for c in range(nx):
+            j = offset + k * nx + c
+            re = r[k, c] + g * noise[j]
+            im = i[k, c] + g * noise[j + n]
+            r[k, c] = np.sqrt(re * re + im * im) if coupled_cols[c // ox] else 0.0
+    scale = 1.0 / (ox * oz)
+    for v in numba.prange(H):
+        for u in range(W):
+            acc = 0.0
+            for dk in range(oz):
+                for dc in range(ox):
+                    acc += r[v * oz + dk, u * ox + dc]
+            out_env[v, u] = acc * scale
