@@ -109,11 +109,12 @@ class BModeSimulator:
         X_PI: the image frame in the probe tip (``systems/calibration/X_PI.yaml``); the default
             centres the array on the tip, as the shipped calibration.
         point_targets_A: optional (M, 3) point reflectors (wires running along the elevation) in A,
-            with ``point_amplitude`` relative to muscle speckle (calibration phantoms).
+            with ``point_amplitude`` per grid sample (500: about 40 dB over the speckle on the
+            phantom grid, as a nylon wire), for calibration phantoms.
     """
 
     def __init__(self, tissue, config: UltrasoundConfig | None = None, *, X_PI: RigidTransform | None = None,
-                 point_targets_A: np.ndarray | None = None, point_amplitude: float = 40.0):
+                 point_targets_A: np.ndarray | None = None, point_amplitude: float = 500.0):
         self.config = config or UltrasoundConfig()
         ValidateUltrasoundConfig(self.config)
         self.tissue = tissue

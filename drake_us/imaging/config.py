@@ -104,8 +104,9 @@ class TissueAcoustics:
 
 
 def _DefaultTissues() -> dict:
-    # Echogenicities of a forearm at 9 MHz relative to muscle, impedances and attenuations from
-    # Duck, "Physical properties of tissue" (1990) and Szabo, "Diagnostic ultrasound imaging".
+    # Echogenicities of a forearm at 9 MHz relative to muscle (blood about -40 dB), impedances and
+    # attenuations from Duck, "Physical properties of tissue" (1990) and Szabo, "Diagnostic
+    # ultrasound imaging".
     return {
         "background": TissueAcoustics(0.0, 0.0, 0.0004),  # air: nothing couples
         "skin": TissueAcoustics(1.6, 1.5, 1.70),
@@ -114,12 +115,12 @@ def _DefaultTissues() -> dict:
         "humerus": TissueAcoustics(2.5, 15.0, 7.80),
         "radius_bone": TissueAcoustics(2.5, 15.0, 7.80),
         "ulna": TissueAcoustics(2.5, 15.0, 7.80),
-        "brachial_artery": TissueAcoustics(0.025, 0.15, 1.66),
-        "radial_artery": TissueAcoustics(0.025, 0.15, 1.66),
-        "ulnar_artery": TissueAcoustics(0.025, 0.15, 1.66),
-        "brachial_vein": TissueAcoustics(0.035, 0.15, 1.66),
-        "radial_vein": TissueAcoustics(0.035, 0.15, 1.66),
-        "ulnar_vein": TissueAcoustics(0.035, 0.15, 1.66),
+        "brachial_artery": TissueAcoustics(0.01, 0.15, 1.66),
+        "radial_artery": TissueAcoustics(0.01, 0.15, 1.66),
+        "ulnar_artery": TissueAcoustics(0.01, 0.15, 1.66),
+        "brachial_vein": TissueAcoustics(0.015, 0.15, 1.66),
+        "radial_vein": TissueAcoustics(0.015, 0.15, 1.66),
+        "ulnar_vein": TissueAcoustics(0.015, 0.15, 1.66),
         "phantom": TissueAcoustics(1.0, 0.5, 1.60),
     }
 
