@@ -27,13 +27,16 @@ _log = logging.getLogger(__name__)
 class Reconstruction:
     """What a reconstruction found (all in the robot base B, metres).
 
-    ``frames_used`` (M,) indices of the compounded frames; ``X_BI`` (M, 4, 4) their image poses;
+    ``frames_used`` indices of the frames whose masks were compounded (on the pose track, vessel
+    in the mask); ``frames_posed`` (M,) indices of every frame on the pose track and ``X_BI``
+    (M, 4, 4) their image poses;
     ``lumen_grid`` / ``lumen_fraction`` the compounded mask fraction (NaN = unobserved);
     ``mesh`` the lumen wall; ``centerline`` and ``subsegments`` as in :mod:`geometry`;
     ``seconds`` wall time per step.
     """
 
     frames_used: np.ndarray
+    frames_posed: np.ndarray
     X_BI: np.ndarray
     lumen_grid: compounding.OrientedGrid
     lumen_fraction: np.ndarray
@@ -134,7 +137,7 @@ def ReconstructVessel(folder: FrameFolder, config: ReconstructionConfig) -> Reco
     frames_used = used[has_vessel]
     _log.info("reconstructed %d frames: %d sub-segments, %s", len(frames_used), len(subsegments.radius_m),
               {k: round(v, 2) for k, v in seconds.items()})
-    return Reconstruction(frames_used=frames_used, X_BI=X_BI, lumen_grid=grid, lumen_fraction=fraction,
+    return Reconstruction(frames_used=frames_used, frames_posed=used, X_BI=X_BI, lumen_grid=grid, lumen_fraction=fraction,
                           mesh=mesh, centerline=centerline, subsegments=subsegments, seconds=seconds)
 
 
@@ -196,7 +199,7 @@ def RunReconstruction(frames_dir, out_dir, *, config: ReconstructionConfig, mask
     report.WriteCsv(out / "subsegments.csv", columns, data)
     if config.write_volume:
         tic = time.perf_counter()
-        volume, grid = IntensityVolume(folder, rec.X_BI, ImagePoses(folder, config.latency_s)[0], config)
+        volume, grid = IntensityVolume(folder, rec.X_BI, rec.frames_posed, config)
         report.WriteVolume(out / "volume.nii.gz", volume, grid)
         rec.seconds["volume"] = time.perf_counter() - tic
     figures = report.ReportFigures(c, sub, len(rec.frames_used), latency_s=config.latency_s,
