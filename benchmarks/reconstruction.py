@@ -38,7 +38,7 @@ def main() -> None:
     sx, sy = geo.pixel_spacing_m
     tube = synthetic.StraightTube([0.5, -0.05, 0.06], [1.0, 0.3, 0.05], args.length_m, 1.2e-3)
     fps = 30.0
-    speed = (args.length_m - 2.1e-3) * fps / args.frames  # a few frames spare, then cut to --frames
+    speed = 0.97 * (args.length_m - 2e-3) * fps / args.frames  # a few frames spare, then cut to --frames
     settings = synthetic.SweepSettings(speed_m_s=speed, tilt_period_s=2.3 * 0.01 / speed,
                                        yaw_period_s=3.1 * 0.01 / speed, wobble_period_s=1.7 * 0.01 / speed)
     t, X_BP = synthetic.SweepPoses(tube, settings)
