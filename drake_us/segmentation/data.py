@@ -74,7 +74,9 @@ def ValFraction(root) -> float:
 
 @dc.dataclass
 class Sweep:
-    """One sweep at the network's input size S: frames (N, S, S) uint8, masks (N, S, S) uint8 {0, 1}."""
+    """One sweep at the network's input size S: frames (N, S, S) uint8; masks (N, S, S) uint8, the
+    area fraction of artery in each pixel times 255 (soft: the artery is only ~8 px wide at S =
+    128, so the soft target keeps its boundary to sub-pixel precision)."""
 
     name: str
     frames: np.ndarray
@@ -95,8 +97,8 @@ def LoadSweeps(entries: list[SweepEntry], size_px: int, *, part: str = "all", va
         if len(idx) < 2:
             continue
         frames = np.stack([Resample(folder.Frame(i), size_px) for i in idx])
-        masks = np.stack([(Resample(folder.Mask(i).astype(np.uint8) * 255, size_px) > 127) for i in idx])
-        sweeps.append(Sweep(e.name, frames, masks.astype(np.uint8)))
+        masks = np.stack([Resample(folder.Mask(i).astype(np.uint8) * 255, size_px) for i in idx])
+        sweeps.append(Sweep(e.name, frames, masks))
     if not sweeps:
         raise DrakeUsError(f"no sweep has frames in the {part} part.")
     return sweeps
@@ -109,7 +111,7 @@ _DISK = {r: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
 def PerturbPrior(mask: np.ndarray, rng: np.random.Generator, config: TrainConfig) -> np.ndarray:
     """The previous mask as the tracker might have it: dropped, replaced, shifted, eroded or dilated.
 
-    mask (S, S) {0, 1} uint8 -> (S, S) uint8. At run time the prior is the network's own previous
+    mask (S, S) {0, 1} uint8 -> (S, S) {0, 1} uint8. At run time the prior is the network's own previous
     output, so training on perfect previous masks would teach it to trust them too much.
     """
     S = mask.shape[0]
@@ -144,12 +146,12 @@ def AugmentParams(rng: np.random.Generator, config: TrainConfig) -> dict:
 
 
 def Augment(image: np.ndarray, params: dict, *, is_mask: bool = False) -> np.ndarray:
-    """(S, S) uint8 frame (or {0, 1} mask: geometry only) under one augmentation draw."""
+    """(S, S) uint8 frame (or soft 0..255 mask: geometry only) under one augmentation draw."""
     S = image.shape[0]
     if params["depth"] < 1.0:
         # A shallower depth setting: the top part of the image stretched over the whole frame.
         rows = max(8, int(round(S * params["depth"])))
-        image = cv2.resize(image[:rows], (S, S), interpolation=cv2.INTER_NEAREST if is_mask else cv2.INTER_LINEAR)
+        image = cv2.resize(image[:rows], (S, S), interpolation=cv2.INTER_LINEAR)
     if is_mask:
         return image
     x = image.astype(np.float32) / 255.0
@@ -189,7 +191,7 @@ class PairSampler:
         s = self.sweeps[j]
         params = AugmentParams(rng, self.config) if self.augment else None
         cur = s.frames[t]
-        target = s.masks[t]
+        target = s.masks[t]  # soft, 0..255
         if params is not None:
             cur, target = Augment(cur, params), Augment(target, params, is_mask=True)
         stride = 1 if rng.random() < 0.7 else 2
@@ -199,6 +201,7 @@ class PairSampler:
             prev, prev_mask = s.frames[t - stride], s.masks[t - stride]
             if params is not None:
                 prev, prev_mask = Augment(prev, params), Augment(prev_mask, params, is_mask=True)
+            prev_mask = (prev_mask > 127).astype(np.uint8)
             if self.perturb:
                 prev_mask = PerturbPrior(prev_mask, rng, self.config)
             prior = WarpMask(prev_mask, self.flow.Calc(prev, cur)) if prev_mask.any() else np.zeros(cur.shape, np.float32)
@@ -208,5 +211,5 @@ class PairSampler:
         images, priors, targets = zip(*(self.Sample(int(k), rng) for k in indices))
         image = torch.from_numpy(np.stack(images)).float().div_(255.0)[:, None]
         prior = torch.from_numpy(np.stack(priors))[:, None]
-        target = torch.from_numpy(np.stack(targets).astype(np.float32))[:, None]
+        target = torch.from_numpy(np.stack(targets).astype(np.float32) / 255.0)[:, None]
         return image, prior, target

@@ -81,7 +81,7 @@ def ValidationDice(model: str, config: SegmentationConfig, net, sweeps, max_fram
             break
         n = min(left, len(s.frames))
         masks = seg.Sequence(s.frames[:n])
-        scores += [FrameScores(m, g > 0)[0] for m, g in zip(masks, s.masks[:n]) if g.any()]
+        scores += [FrameScores(m, g > 127)[0] for m, g in zip(masks, s.masks[:n]) if (g > 127).any()]
         left -= n
     net.train()
     return float(np.mean(scores)) if scores else float("nan")

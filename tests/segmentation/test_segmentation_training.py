@@ -33,7 +33,7 @@ def test_segmentation_sampler_and_perturbation(synthetic_dataset):
     image, prior, target = PairSampler(sweeps, ZeroFlow(), tc).Batch(np.arange(8), rng)
     assert image.shape == prior.shape == target.shape == (8, 1, 64, 64)
     assert 0 <= float(image.min()) and float(image.max()) <= 1
-    mask = sweeps[0].masks[5]
+    mask = (sweeps[0].masks[5] > 127).astype(np.uint8)
     dropped = [PerturbPrior(mask, np.random.default_rng(k), TrainConfig(prior_drop_prob=1.0)).any() for k in range(3)]
     assert not any(dropped)
     moved = PerturbPrior(mask, np.random.default_rng(1), TrainConfig(prior_drop_prob=0, prior_wrong_prob=0))
@@ -41,7 +41,8 @@ def test_segmentation_sampler_and_perturbation(synthetic_dataset):
     params = AugmentParams(np.random.default_rng(2), TrainConfig(augment_prob=1.0))
     a = Augment(sweeps[0].frames[3], params)
     m = Augment(mask, params, is_mask=True)
-    assert a.dtype == np.uint8 and m.shape == mask.shape and set(np.unique(m)) <= {0, 1}
+    assert a.dtype == np.uint8 and m.shape == mask.shape and m.max() <= 1
+    assert 0 <= float(target.min()) and float(target.max()) <= 1
 
 
 def test_segmentation_train_resume_and_checkpoint(synthetic_dataset, tiny_config, tiny_checkpoints, tmp_path):

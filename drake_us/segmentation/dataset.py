@@ -1,0 +1,174 @@
+"""``drake-us dataset``: simulated free-hand-like sweeps along the radial artery, with their masks.
+
+Each sweep runs from the elbow towards the wrist over a random stretch of the volunteer's radial
+artery (``frames`` frames at 30 frames/s), the probe held across the limb (transverse view) on
+the skin above the artery, with slowly varying jitter (smoothed random walks) in:
+
+- lateral offset from the artery (+-4 mm), tilt about the array (out-of-plane, +-10 deg) and
+  rocking in the image plane (+-8 deg, lifts one edge of the lens),
+- speed along the limb (4..16 mm/s) and contact force (2..9 N, compresses the tissue),
+- the elbow angle (120..160 deg) per sweep.
+
+Scanner looks (``look``): ``train`` draws a random setting per sweep around the paper's
+machine (centre frequency 8..11 MHz, bandwidth 0.55..0.75, transmit focus 15..25 mm, dynamic
+range 50..70 dB, gain -4..4 dB, depth 38..50 mm). Held-out looks for testing robustness, outside
+those ranges: ``probe7`` (a 7 MHz probe: 6.5 MHz, 50 % bandwidth, focus 28 mm, wider PSF and
+coarser speckle), ``probe12`` (12.5 MHz, 80 %), ``lowgain`` (-10 dB gain, 40 dB dynamic range),
+``hard`` (low gain, coarse speckle, larger tilts and forces, a lifted edge).
+
+The pose generator is written here against the anatomy model (``ArmModel``) while the imaging
+stage's sweep helpers are not available.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import multiprocessing as mp
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from drake_us.errors import DrakeUsError
+
+_log = logging.getLogger(__name__)
+
+LOOKS = ("train", "probe7", "probe12", "lowgain", "hard")
+FRAME_RATE_HZ = 30.0
+
+
+def _Walk(rng, n: int, scale: float, smooth: int = 40) -> np.ndarray:
+    """A smooth random signal (n,) of about unit amplitude times ``scale``."""
+    x = np.cumsum(rng.standard_normal(n + 2 * smooth))
+    x = np.convolve(x - x.mean(), np.ones(smooth) / smooth, "same")[smooth:smooth + n]
+    x -= x.mean()
+    s = np.max(np.abs(x)) or 1.0
+    return scale * x / s * rng.uniform(0.5, 1.0) + rng.uniform(-0.3, 0.3) * scale
+
+
+def LookConfig(look: str, rng: np.random.Generator):
+    """The UltrasoundConfig of a look (a random draw for ``train``)."""
+    from drake_us.imaging.config import UltrasoundConfig
+
+    c = UltrasoundConfig()
+    c.simulator.threads = 1
+    if look == "train":
+        c.probe.centre_frequency_Hz = rng.uniform(8.0e6, 11.0e6)
+        c.probe.fractional_bandwidth = rng.uniform(0.55, 0.75)
+        c.probe.transmit_focus_m = rng.uniform(15e-3, 25e-3)
+        c.image.dynamic_range_dB = rng.uniform(50, 70)
+        c.tissue.gain_dB = rng.uniform(-4, 4)
+        c.image.depth_m = rng.uniform(38e-3, 50e-3)
+        c.tissue.seed = int(rng.integers(1 << 30))
+    elif look == "probe7":
+        c.probe.centre_frequency_Hz, c.probe.fractional_bandwidth = 6.5e6, 0.5
+        c.probe.transmit_focus_m = 28e-3
+        c.tissue.scatterer_cell_m = 0.12e-3
+    elif look == "probe12":
+        c.probe.centre_frequency_Hz, c.probe.fractional_bandwidth = 12.5e6, 0.8
+        c.probe.transmit_focus_m = 12e-3
+    elif look == "lowgain":
+        c.tissue.gain_dB, c.image.dynamic_range_dB = -10.0, 40.0
+    elif look == "hard":
+        c.tissue.gain_dB, c.image.dynamic_range_dB = -8.0, 45.0
+        c.tissue.scatterer_cell_m = 0.13e-3
+        c.probe.centre_frequency_Hz = 7.5e6
+    else:
+        raise DrakeUsError(f"unknown look {look!r}: choose one of {', '.join(LOOKS)}.")
+    if look != "train":
+        c.tissue.seed = int(rng.integers(1 << 30))
+    return c
+
+
+def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False):
+    """Probe poses X_AP (list of RigidTransform), forces (N,) N and times (N,) s of one sweep."""
+    art = arm._vessels["radial_artery"]
+    lo, hi = art.sigma_lo + 0.01, art.sigma_hi - 0.01
+    speed = np.clip(0.010 + _Walk(rng, frames, 0.006), 0.004, 0.016)  # m/s along the limb
+    length = float(np.sum(speed) / FRAME_RATE_HZ)
+    start = rng.uniform(lo, max(lo, hi - length))
+    sigma = np.minimum(start + np.concatenate([[0.0], np.cumsum(speed[1:]) / FRAME_RATE_HZ]), hi)
+    lateral = _Walk(rng, frames, 0.004)
+    tilt = np.radians(_Walk(rng, frames, 15.0 if hard else 10.0))
+    rock = np.radians(_Walk(rng, frames, 12.0 if hard else 8.0))
+    force = np.clip(5.0 + _Walk(rng, frames, 5.0 if hard else 3.0), 1.5, 11.0 if hard else 9.0)
+    stiffness = 2000.0
+    poses = []
+    for k in range(frames):
+        s = np.array([sigma[k]])
+        a, b = arm._EllipseAB(s)
+        th0 = art.angle(s)
+        # Arc length per radian on the ellipse at th0, to move ``lateral`` along the skin.
+        ds = np.hypot(a * np.cos(th0), b * np.sin(th0))
+        th = th0 + lateral[k] / ds
+        p = arm.FromTube(s, a * np.sin(th), b * np.cos(th))[0]
+        n = arm._SkinNormals(s, th)[0]
+        p_next = arm.FromTube(s + 1e-3, a * np.sin(th), b * np.cos(th))[0]
+        along = p_next - p
+        z = -n
+        y = along - z * (along @ z)  # elevation axis: along the limb
+        y /= np.linalg.norm(y)
+        x = np.cross(y, z)
+        R = RotationMatrix(np.column_stack([x, y, z]))
+        R = R @ RotationMatrix.MakeXRotation(tilt[k]) @ RotationMatrix.MakeYRotation(rock[k])
+        # The lens centre pressed in along its beam by force / stiffness.
+        p_tip = p + R.matrix()[:, 2] * (force[k] / stiffness)
+        poses.append(RigidTransform(R, p_tip))
+    return poses, force, np.arange(frames) / FRAME_RATE_HZ
+
+
+def _SimulateSweep(job) -> dict:
+    from drake_us.atlas.anatomy.model import ArmModel
+    from drake_us.imaging.bmode import BModeSimulator
+    from drake_us.imaging.frame_folder import FrameFolderWriter, ImageGeometry
+    from drake_us.imaging.tissue import AnalyticTissue
+
+    out, volunteer, look, frames, seed = job
+    rng = np.random.default_rng(seed)
+    arm = ArmModel(volunteer, float(rng.uniform(120, 160)))
+    config = LookConfig(look, rng)
+    sim = BModeSimulator(AnalyticTissue(arm), config)
+    poses, force, t = SweepPoses(arm, rng, frames, hard=look == "hard")
+    geometry = ImageGeometry(width_px=sim.W, height_px=sim.H, pixel_spacing_m=[sim.sx, sim.sy])
+    visible = 0
+    with FrameFolderWriter(out, geometry, sim.X_PI) as w:
+        for k, X_AP in enumerate(poses):
+            f = sim.Simulate(X_AP, force_N=float(force[k]), noise_seed=seed * 100003 + k)
+            visible += bool(f.mask.any())
+            # The arm frame A stands in for the robot base here (no robot in a free-hand sweep).
+            w.Write(float(t[k]), X_AP, f.image, mask=f.mask, vessel_ids=f.vessel_ids)
+    return {"frames": frames, "visible": visible}
+
+
+def BuildDataset(out_dir, volunteers, *, sweeps: int = 5, frames: int = 300, look: str = "train", seed: int = 0,
+                 val_fraction: float = 0.1, processes: int = 2) -> dict:
+    """Simulates ``sweeps`` sweeps per volunteer into ``out_dir`` (one frame folder each) and
+    writes ``dataset.json``; returns a summary dict."""
+    from drake_us.atlas.anatomy.subjects import GetSubject
+
+    if look not in LOOKS:
+        raise DrakeUsError(f"unknown look {look!r}: choose one of {', '.join(LOOKS)}.")
+    for v in volunteers:
+        GetSubject(v)  # one clear error for an unknown id
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    entries, jobs = [], []
+    for i, v in enumerate(volunteers):
+        for k in range(sweeps):
+            name = f"{v}_{look}_s{k:02d}"
+            s = int(np.random.SeedSequence([seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look)]).generate_state(1)[0])
+            jobs.append((out / name, v, look, frames, s))
+            entries.append({"name": name, "volunteer": v, "look": look})
+    path = out / "dataset.json"
+    old = json.loads(path.read_text())["sweeps"] if path.is_file() else []
+    names = {e["name"] for e in entries}
+    ctx = mp.get_context("fork")
+    with ctx.Pool(max(1, processes)) as pool:
+        results = pool.map(_SimulateSweep, jobs, chunksize=1)
+    all_entries = [e for e in old if e["name"] not in names] + entries
+    path.write_text(json.dumps({"sweeps": all_entries, "val_fraction": val_fraction}, indent=1) + "\n")
+    return {"out": str(out), "sweeps": len(entries), "frames": int(sum(r["frames"] for r in results)),
+            "frames_with_artery": int(sum(r["visible"] for r in results))}
