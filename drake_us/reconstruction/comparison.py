@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
-from drake_us.reconstruction.geometry import Centerline, LumenMesh, ResampleCurve, Subsegments
+from drake_us.reconstruction.geometry import Centerline, LumenMesh, Subsegments
 
 TRUTH_COLUMNS = ("x", "y", "z", "radius")
 

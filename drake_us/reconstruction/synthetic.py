@@ -8,8 +8,7 @@ the image plane across it (probe +y along the tube, +z the beam down into the ti
 array), with a slow tilt about the array, a yaw about the beam and a lateral wobble.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: SweepSettings keeps real field types.
 import dataclasses
 from pathlib import Path
 
@@ -102,14 +101,14 @@ class SweepSettings:
     end_margin_m: float = 1.0e-3
 
 
-def SweepPoses(tube: Tube, settings: SweepSettings = SweepSettings(), *,
+def SweepPoses(tube: Tube, settings: SweepSettings | None = None, *,
                t_query_s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Acquisition times (N,) s and probe-tip poses X_BP (N, 4, 4) of a sweep along the tube.
 
     The probe's +z (beam) points down (-z of B) turned perpendicular to the tube, +y along the
     tube. ``t_query_s`` evaluates the same motion at other times (for latency tests).
     """
-    st = settings
+    st = settings or SweepSettings()
     length = tube.length_m - 2 * st.end_margin_m
     # Arc length s(t) = v t + the integral of a speed modulation of period 4 s.
     w_s = 2 * np.pi / 4.0
@@ -181,7 +180,7 @@ def SpeckleFrame(mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(frame, 0, 255).astype(np.uint8)
 
 
-def WriteTubeSweep(out_dir, tube: Tube, settings: SweepSettings = SweepSettings(), *,
+def WriteTubeSweep(out_dir, tube: Tube, settings: SweepSettings | None = None, *,
                    geometry: ImageGeometry | None = None, X_PI: np.ndarray | None = None,
                    pose_time_shift_s: float = 0.0, seed: int = 0) -> Path:
     """Writes a frame folder of a sweep over ``tube`` with exact masks; returns its path.

@@ -1,10 +1,7 @@
 """Acceptance: exact masks and poses of synthetic tubes give back their radius; latency is undone."""
 
-import dataclasses
-
 import numpy as np
-import pytest
-from conftest import LATENCY_S, STRAIGHT_RADIUS_M, CurvedRadius
+from recon_tubes import LATENCY_S, STRAIGHT_RADIUS_M, CurvedRadius
 
 from drake_us.imaging.frame_folder import LoadFrameFolder
 from drake_us.reconstruction.comparison import CompareWithTruth, LoadTruthVessel
@@ -12,8 +9,8 @@ from drake_us.reconstruction.config import ReconstructionConfig
 from drake_us.reconstruction.reconstruct import ReconstructVessel
 
 
-def _Reconstruct(frames, truth, config=ReconstructionConfig()):
-    rec = ReconstructVessel(LoadFrameFolder(frames), config)
+def _Reconstruct(frames, truth, config=None):
+    rec = ReconstructVessel(LoadFrameFolder(frames), config or ReconstructionConfig())
     cmp = CompareWithTruth(LoadTruthVessel(truth), rec.mesh, rec.centerline, rec.subsegments)
     return rec, cmp
 
