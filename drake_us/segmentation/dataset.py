@@ -83,10 +83,38 @@ def LookConfig(look: str, rng: np.random.Generator):
     return c
 
 
+def SkinPose(arm, sigma: float, lateral_m: float = 0.0, *, tilt_rad: float = 0.0, rock_rad: float = 0.0,
+             force_N: float = 5.0, stiffness_N_m: float = 2000.0) -> RigidTransform:
+    """X_AP of the probe across the limb on the skin above the radial artery at rest arc length
+    ``sigma`` (m), moved ``lateral_m`` along the skin (+x of P), tilted about its array
+    (``tilt_rad``, out of plane) and rocked in the image plane (``rock_rad``), pressed in along
+    its beam by force / stiffness."""
+    art = arm._vessels["radial_artery"]
+    s = np.array([float(sigma)])
+    a, b = arm._EllipseAB(s)
+    th0 = art.angle(s)
+    # Arc length per radian on the ellipse at th0, to move ``lateral_m`` along the skin.
+    th = th0 + lateral_m / np.hypot(a * np.cos(th0), b * np.sin(th0))
+    p = arm.FromTube(s, a * np.sin(th), b * np.cos(th))[0]
+    z = -arm._SkinNormals(s, th)[0]
+    along = arm.FromTube(s + 1e-3, a * np.sin(th), b * np.cos(th))[0] - p
+    y = along - z * (along @ z)  # elevation axis: along the limb
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    R = RotationMatrix(np.column_stack([x, y, z])) @ RotationMatrix.MakeXRotation(tilt_rad) \
+        @ RotationMatrix.MakeYRotation(rock_rad)
+    return RigidTransform(R, p + R.matrix()[:, 2] * (force_N / stiffness_N_m))
+
+
+def ArteryRange(arm) -> tuple[float, float]:
+    """Rest arc lengths (m) of the radial artery's ends, 1 cm inside."""
+    art = arm._vessels["radial_artery"]
+    return art.sigma_lo + 0.01, art.sigma_hi - 0.01
+
+
 def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False):
     """Probe poses X_AP (list of RigidTransform), forces (N,) N and times (N,) s of one sweep."""
-    art = arm._vessels["radial_artery"]
-    lo, hi = art.sigma_lo + 0.01, art.sigma_hi - 0.01
+    lo, hi = ArteryRange(arm)
     speed = np.clip(0.010 + _Walk(rng, frames, 0.006), 0.004, 0.016)  # m/s along the limb
     length = float(np.sum(speed) / FRAME_RATE_HZ)
     start = rng.uniform(lo, max(lo, hi - length))
@@ -95,28 +123,8 @@ def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False
     tilt = np.radians(_Walk(rng, frames, 15.0 if hard else 10.0))
     rock = np.radians(_Walk(rng, frames, 12.0 if hard else 8.0))
     force = np.clip(5.0 + _Walk(rng, frames, 5.0 if hard else 3.0), 1.5, 11.0 if hard else 9.0)
-    stiffness = 2000.0
-    poses = []
-    for k in range(frames):
-        s = np.array([sigma[k]])
-        a, b = arm._EllipseAB(s)
-        th0 = art.angle(s)
-        # Arc length per radian on the ellipse at th0, to move ``lateral`` along the skin.
-        ds = np.hypot(a * np.cos(th0), b * np.sin(th0))
-        th = th0 + lateral[k] / ds
-        p = arm.FromTube(s, a * np.sin(th), b * np.cos(th))[0]
-        n = arm._SkinNormals(s, th)[0]
-        p_next = arm.FromTube(s + 1e-3, a * np.sin(th), b * np.cos(th))[0]
-        along = p_next - p
-        z = -n
-        y = along - z * (along @ z)  # elevation axis: along the limb
-        y /= np.linalg.norm(y)
-        x = np.cross(y, z)
-        R = RotationMatrix(np.column_stack([x, y, z]))
-        R = R @ RotationMatrix.MakeXRotation(tilt[k]) @ RotationMatrix.MakeYRotation(rock[k])
-        # The lens centre pressed in along its beam by force / stiffness.
-        p_tip = p + R.matrix()[:, 2] * (force[k] / stiffness)
-        poses.append(RigidTransform(R, p_tip))
+    poses = [SkinPose(arm, sigma[k], lateral[k], tilt_rad=tilt[k], rock_rad=rock[k], force_N=force[k])
+             for k in range(frames)]
     return poses, force, np.arange(frames) / FRAME_RATE_HZ
 
 

@@ -93,3 +93,57 @@ def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_aft
     data = log.FindLog(ctx)
     stop = cen.GetOutputPort("stop").Eval(cen.GetMyContextFromRoot(ctx))[0]
     return data.sample_times(), data.data()[0], stop
+
+
+class SimulatedImage(LeafSystem):
+    """B-mode frames of the simulator along a path ``path_offset_m`` beside the volunteer's radial
+    artery, scanned at ``speed_m_s`` from ``start_fraction`` of the artery, the probe shifted by
+    the blended lateral offset. ``truth`` collects (t, lateral error of the probe from the
+    artery's centre in mm, from the simulator's own mask) for every frame rendered."""
+
+    def __init__(self, volunteer="V5", path_offset_m=0.004, speed_m_s=0.01, start_fraction=0.4):
+        super().__init__()
+        from drake_us.atlas.anatomy.model import ArmModel
+        from drake_us.imaging.bmode import BModeSimulator
+        from drake_us.imaging.tissue import AnalyticTissue
+        from drake_us.segmentation.dataset import ArteryRange
+
+        self.arm = ArmModel(volunteer, 140.0)
+        self.sim = BModeSimulator(AnalyticTissue(self.arm))
+        lo, hi = ArteryRange(self.arm)
+        self._s0 = lo + start_fraction * (hi - lo)
+        self._v = speed_m_s
+        self._d = path_offset_m
+        self.truth = []
+        self._offset = self.DeclareVectorInputPort("offset", 6)
+        self.DeclareAbstractOutputPort("image", lambda: AbstractValue.Make(np.zeros((0, 0), np.uint8)), self._Calc)
+
+    def _Calc(self, context, output):
+        from drake_us.segmentation.dataset import SkinPose
+
+        t = context.get_time()
+        x = self._offset.Eval(context)[0]
+        f = self.sim.Simulate(SkinPose(self.arm, self._s0 + self._v * t, self._d + x), force_N=5.0,
+                              noise_seed=int(t * 1000))
+        ys, xs = np.nonzero(f.mask)
+        err = ((xs.mean() + 0.5) - self.sim.W / 2) * self.sim.sx * 1e3 if len(xs) else np.nan
+        self.truth.append((t, err))
+        output.set_value(f.image)
+
+
+def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, **kwargs):
+    """The loop with simulated B-mode frames and a real segmenter; returns (t, error mm) per frame."""
+    b = DiagramBuilder()
+    probe = b.AddSystem(KinematicProbe())
+    image = b.AddSystem(SimulatedImage(**kwargs))
+    seg = b.AddSystem(ArterySegmenter(segmenter))
+    cen = b.AddSystem(CenteringSystem(config, image.sim.X_PI, image.sim.W, image.sim.sx))
+    b.Connect(probe.get_output_port(), image.get_input_port())
+    b.Connect(image.get_output_port(), seg.GetInputPort("ultrasound.image"))
+    b.Connect(seg.GetOutputPort("centroid"), cen.GetInputPort("centroid"))
+    b.Connect(seg.GetOutputPort("visible"), cen.GetInputPort("visible"))
+    b.Connect(cen.GetOutputPort("lateral_correction"), probe.get_input_port())
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(duration_s)
+    data = np.array(image.truth)
+    return data[:, 0], data[:, 1]
