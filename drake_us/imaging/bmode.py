@@ -56,9 +56,9 @@ _TABLE_BITS = 16  # a 512 kB table stays in cache; hashing spreads cells over it
 class BModeFrame:
     """One simulated frame.
 
-    ``image`` (H, W) uint8 B-mode; ``labels`` (H, W) uint8 tissue labels as imaged (compressed);
-    ``mask`` (H, W) bool the target vessel; ``vessel_ids`` (H, W) uint8 every artery's label value,
-    0 elsewhere; ``coupled`` (W,) bool columns in acoustic contact; ``penetration_m`` (W,) lens
+    ``image`` (H, W) uint8 B-mode; ``labels`` (H, W) uint8 tissue labels in the image plane
+    (compressed); ``mask`` (H, W) bool the target vessel where the probe is in contact;
+    ``vessel_ids`` (H, W) uint8 every artery's label value there, 0 elsewhere; ``coupled`` (W,) bool columns in acoustic contact; ``penetration_m`` (W,) lens
     depth below the undeformed skin (negative: gap); ``envelope`` the linear envelope before TGC
     and compression on the simulation grid (rows = depth) when asked for, with
     ``envelope_spacing_m`` [lateral, axial] and ``envelope_origin_m`` [x0, z0] of sample [0, 0] in I.
@@ -459,7 +459,10 @@ class BModeSimulator:
         dr = cfg.image.dynamic_range_dB
         image = np.clip((db + dr) / dr * 255.0, 0, 255).astype(np.uint8)
         vessel_ids = np.where(np.isin(labels, self._artery_values), labels, 0).astype(np.uint8)
-        frame = BModeFrame(image=image, labels=labels, mask=labels == self._target, vessel_ids=vessel_ids,
+        # What a column without contact shows is nothing: its truth masks are empty too.
+        vessel_ids[:, ~coupled] = 0
+        mask = (labels == self._target) & coupled[None, :]
+        frame = BModeFrame(image=image, labels=labels, mask=mask, vessel_ids=vessel_ids,
                            coupled=coupled, penetration_m=delta)
         if keep_envelope:
             frame.envelope = (env / self._tgc_s).astype(np.float32)

@@ -201,6 +201,25 @@ class UltrasoundConfig:
     target_vessel: str = "radial_artery"
 
 
+@dataclasses.dataclass
+class FrameGrabberConfig:
+    """Where the B-mode image sits in the grabbed video and how to read it."""
+
+    # OpenCV VideoCapture device index (an Epiphan grabber is a UVC camera) or a file/stream URL.
+    device: str = "0"
+    # Region of the scanner's screen that holds the B-mode image: [x, y, width, height] in
+    # video pixels; [] = the whole frame.
+    crop_px: typing.List[int] = dataclasses.field(default_factory=list)
+    # Output size (the frame folder's image), pixels.
+    width_px: int = 256
+    height_px: int = 256
+    # Grab rate, frames/s (the paper records at 30 fps).
+    frame_rate_Hz: float = 30.0
+    # Delay from the image's acquisition to its arrival here, s: the pose recorded with a frame is
+    # the probe's pose this long before it was grabbed.
+    latency_s: float = 0.0
+
+
 def LoadUltrasoundConfig(path) -> UltrasoundConfig:
     """Reads an UltrasoundConfig YAML file; any problem is one DrakeUsError."""
     try:

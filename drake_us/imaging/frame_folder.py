@@ -107,6 +107,11 @@ class FrameFolderWriter:
     def count(self) -> int:
         return len(self._rows)
 
+    @property
+    def last_time_s(self) -> float:
+        """Time of the last frame written, s (-inf before the first)."""
+        return self._rows[-1][1] if self._rows else float("-inf")
+
     def Write(self, t: float, X_BP: RigidTransform, frame: np.ndarray, *, mask: np.ndarray | None = None,
               vessel_ids: np.ndarray | None = None) -> int:
         """Appends one frame (H, W) uint8 taken at time ``t`` (s) with the probe at X_BP; returns its index."""

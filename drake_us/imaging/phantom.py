@@ -70,10 +70,12 @@ def PhantomConfig(config: UltrasoundConfig | None = None, *, envelope_oversample
     return config
 
 
-def MakePhantomSimulator(config: UltrasoundConfig | None = None, **kwargs) -> BModeSimulator:
-    """A simulator of the phantom (``PhantomConfig`` settings unless ``config`` is given as is)."""
+def MakePhantomSimulator(config: UltrasoundConfig | None = None, *, X_PI: RigidTransform | None = None,
+                         envelope_oversample: int = 6) -> BModeSimulator:
+    """A simulator of the phantom with ``config``'s probe and image in ``PhantomConfig``'s numerics."""
     wires_A = np.array([[0.0, 0.0, z] for z in WIRE_DEPTHS_M])
-    return BModeSimulator(PhantomTissue(), PhantomConfig(config, **kwargs), point_targets_A=wires_A)
+    return BModeSimulator(PhantomTissue(), PhantomConfig(config, envelope_oversample=envelope_oversample),
+                          X_PI=X_PI, point_targets_A=wires_A)
 
 
 def PhantomFrame(simulator: BModeSimulator, shift_m: float = 0.0, *, force_N: float = 0.0) -> BModeFrame:

@@ -1,0 +1,115 @@
+"""The frame sources and the recorder as Drake systems."""
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+from pydrake.common.value import AbstractValue
+
+from drake_us.errors import DrakeUsError
+from drake_us.imaging.config import FrameGrabberConfig, UltrasoundConfig
+from drake_us.imaging.frame_folder import ImageGeometry, LoadFrameFolder
+from drake_us.imaging.phantom import MakePhantomSimulator
+from drake_us.imaging.systems import (FrameFolderRecorder, FrameFolderSource, FrameGrabberSource,
+                                      SimulatedUltrasoundSource)
+
+
+@pytest.fixture(scope="module")
+def phantom_sim():
+    config = UltrasoundConfig()
+    return MakePhantomSimulator(config, envelope_oversample=2)
+
+
+def _Record(builder, source, out, sim):
+    geometry = ImageGeometry(width_px=sim.W, height_px=sim.H, pixel_spacing_m=[sim.sx, sim.sy])
+    rec = builder.AddSystem(FrameFolderRecorder(out, geometry, sim.X_PI, period_s=source.period_s / 4))
+    for name in ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP", "ultrasound.mask"):
+        builder.Connect(source.GetOutputPort(name), rec.GetInputPort(name))
+    return rec
+
+
+def test_simulated_source_images_the_plant_pose_at_the_frame_rate_and_the_recorder_keeps_it(phantom_sim, tmp_path):
+    builder = DiagramBuilder()
+    source = builder.AddSystem(SimulatedUltrasoundSource(phantom_sim))
+    X_BP = RigidTransform([0.001, 0.0, 0.0])
+    pose = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X_BP)))
+    builder.Connect(pose.get_output_port(), source.GetInputPort("X_BP"))
+    rec = _Record(builder, source, tmp_path / "rec", phantom_sim)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.21)  # frames at 0, 1/30, ..., 0.2 s
+    rec.Close()
+    ctx = source.GetMyContextFromRoot(sim.get_context())
+    image = source.GetOutputPort("ultrasound.image").Eval(ctx).data[:, :, 0]
+    expected = phantom_sim.Simulate(X_BP, force_N=None, noise_seed=6).image  # the 7th frame, t = 0.2 s
+    assert np.array_equal(image, expected)
+    assert source.GetOutputPort("ultrasound.timestamp").Eval(ctx)[0] == pytest.approx(0.2)
+    folder = LoadFrameFolder(tmp_path / "rec")
+    assert len(folder) == 7
+    assert np.allclose(np.diff(folder.t_s), 1 / 30)
+    assert np.allclose(folder.X_BP(3).translation(), X_BP.translation())
+    assert folder.Mask(0).any()  # the phantom's cylinder is the target
+
+
+def test_replay_source_plays_a_folder_back_on_its_clock(phantom_sim, tmp_path):
+    # Record three frames at different poses, then replay and compare frame by frame.
+    from drake_us.imaging.frame_folder import FrameFolderWriter
+
+    geometry = ImageGeometry(width_px=phantom_sim.W, height_px=phantom_sim.H, pixel_spacing_m=[phantom_sim.sx, phantom_sim.sy])
+    frames = []
+    with FrameFolderWriter(tmp_path / "f", geometry, phantom_sim.X_PI) as w:
+        for k in range(3):
+            X = RigidTransform([k * 1e-3, 0, 0])
+            f = phantom_sim.Simulate(X, noise_seed=k)
+            frames.append(f.image)
+            w.Write(10.0 + k * 0.1, X, f.image, mask=f.mask)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(FrameFolderSource(tmp_path / "f"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = source.GetMyContextFromRoot(sim.get_context())
+    for k, t in enumerate((0.0, 0.1, 0.2)):
+        sim.AdvanceTo(t + 0.05)
+        assert np.array_equal(source.GetOutputPort("ultrasound.image").Eval(ctx).data[:, :, 0], frames[k])
+        assert source.GetOutputPort("ultrasound.X_BP").Eval(ctx).translation()[0] == pytest.approx(k * 1e-3)
+        assert source.GetOutputPort("ultrasound.timestamp").Eval(ctx)[0] == pytest.approx(t)
+
+
+def test_replay_refuses_a_broken_folder(tmp_path):
+    with pytest.raises(DrakeUsError, match="not found"):
+        FrameFolderSource(tmp_path / "nothing")
+
+
+def test_frame_grabber_reads_crops_and_stamps_video(tmp_path):
+    # A 'scanner screen' video: the B-mode image in a box at (40, 20), a moving bright bar in it.
+    video = tmp_path / "screen.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    for k in range(10):
+        screen = np.full((480, 640, 3), 30, np.uint8)
+        screen[20:420, 40:440] = 90
+        screen[20:420, 40 + 20 * k:60 + 20 * k] = 250
+        writer.write(screen)
+    writer.release()
+    config = FrameGrabberConfig(device=str(video), crop_px=[40, 20, 400, 400], width_px=256, height_px=256,
+                                latency_s=0.0)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(FrameGrabberSource(config))
+    pose = builder.AddSystem(ConstantValueSource(AbstractValue.Make(RigidTransform([0.5, 0, 0.1]))))
+    builder.Connect(pose.get_output_port(), source.GetInputPort("X_BP"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(3 / 30 + 1e-6)  # frames 0..3
+    ctx = source.GetMyContextFromRoot(sim.get_context())
+    image = source.GetOutputPort("ultrasound.image").Eval(ctx).data[:, :, 0]
+    assert image.shape == (256, 256)
+    bar = np.argmax(image.mean(axis=0))
+    assert abs(bar - (3 * 20 + 10) * 256 / 400) < 4  # the 4th frame's bar, in the cropped image
+    assert source.GetOutputPort("ultrasound.X_BP").Eval(ctx).translation()[0] == pytest.approx(0.5)
+
+
+def test_frame_grabber_refuses_a_missing_device(tmp_path):
+    with pytest.raises(DrakeUsError, match="cannot open the frame grabber"):
+        FrameGrabberSource(FrameGrabberConfig(device=str(tmp_path / "none.avi")))
