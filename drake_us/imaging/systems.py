@@ -90,6 +90,33 @@ class _FrameSourceBase(LeafSystem):
         output.set_value(self._Held(context).X_BP)
 
 
+class FramePoseFromBodyPoses(LeafSystem):
+    """The pose in the world of a frame fixed to a plant body, from the plant's body poses.
+
+    .. pydrake_system::
+
+        name: FramePoseFromBodyPoses
+        input_ports:
+        - body_poses
+        output_ports:
+        - X_WF
+
+    ``body_poses``: the plant's (or the simulated station's) ``body_poses`` output; ``X_WF``:
+    abstract RigidTransform of ``frame`` (e.g. the probe's ``probe_tip``: the simulated source's
+    ``X_BP``, with the world = the robot base).
+    """
+
+    def __init__(self, plant, frame):
+        super().__init__()
+        self._body_index = int(frame.body().index())
+        self._X_BF = frame.GetFixedPoseInBodyFrame()
+        self._in = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractOutputPort("X_WF", lambda: AbstractValue.Make(RigidTransform()), self._Calc)
+
+    def _Calc(self, context, output):
+        output.set_value(self._in.Eval(context)[self._body_index] @ self._X_BF)
+
+
 class SimulatedUltrasoundSource(_FrameSourceBase):
     """The B-mode simulator at the frame rate, at the probe's pose in the plant.
 

@@ -113,3 +113,37 @@ def test_frame_grabber_reads_crops_and_stamps_video(tmp_path):
 def test_frame_grabber_refuses_a_missing_device(tmp_path):
     with pytest.raises(DrakeUsError, match="cannot open the frame grabber"):
         FrameGrabberSource(FrameGrabberConfig(device=str(tmp_path / "none.avi")))
+
+
+def test_simulated_source_follows_the_probe_in_the_station(phantom_sim, scenario_file):
+    from drake_us.imaging.systems import FramePoseFromBodyPoses
+    from drake_us.scenario import LoadScenario
+    from drake_us.station import MakeScanStation
+
+    scenario = LoadScenario(filename=scenario_file, scenario_name="Sim")
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(scenario, camera=False))
+    plant = station.GetSubsystemByName("plant")
+    tip = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
+    builder.Connect(station.GetOutputPort("body_poses"), tip.get_input_port())
+    # The phantom on the table: its surface at the table top, its +z (into the gel) down.
+    from pydrake.math import RollPitchYaw
+
+    X_BA = RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.6, 0.0, 0.0])
+    source = builder.AddSystem(SimulatedUltrasoundSource(phantom_sim, X_BA))
+    builder.Connect(tip.get_output_port(), source.GetInputPort("X_BP"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    station_ctx = station.GetMyContextFromRoot(ctx)
+    station.GetInputPort("iiwa.position").FixValue(station_ctx, scenario.home_position_rad)
+    station.GetInputPort("iiwa.torque").FixValue(station_ctx, np.zeros(7))
+    sim.AdvanceTo(0.05)
+    plant_ctx = plant.GetMyContextFromRoot(ctx)
+    X_WP = plant.GetFrameByName(scenario.probe.tip_frame).CalcPoseInWorld(plant_ctx)
+    X_BP = source.GetOutputPort("ultrasound.X_BP").Eval(source.GetMyContextFromRoot(ctx))
+    # The frame at 1/30 s was taken with the tip where the plant had it then (home: it holds still).
+    assert np.allclose(X_BP.translation(), X_WP.translation(), atol=1e-4)
+    # At home the probe is in the air above the phantom: nothing is imaged.
+    assert X_WP.translation()[2] > 0.05
+    assert source.GetOutputPort("ultrasound.image").Eval(source.GetMyContextFromRoot(ctx)).data.max() == 0
