@@ -60,6 +60,7 @@ def Register(subparsers) -> None:
     e.add_argument("--ofunet", help="OF-UNet checkpoint (default: shipped)")
     e.add_argument("--unet", help="U-Net checkpoint (default: shipped)")
     e.add_argument("--models", nargs="+", choices=("ofunet", "unet"), default=["unet", "ofunet"])
+    e.add_argument("--looks", nargs="+", help="one row per volunteer and look (e.g. probe7 lowgain hard)")
     e.add_argument("--out", default="out/segment_eval", help="folder for table1.md/json, contours.png")
     e.set_defaults(func=_RunEval)
 
@@ -113,9 +114,9 @@ def _RunEval(args) -> int:
 
     checkpoints = {"ofunet": args.ofunet, "unet": args.unet}
     segmenters = {m: _Segmenter(m, checkpoints[m]) for m in args.models}
-    table = EvaluateDataset(args.data, args.volunteers, segmenters)
+    table = EvaluateDataset(args.data, args.volunteers, segmenters, looks=args.looks)
     md, js = WriteEvaluation(args.out, table)
-    ContourFigure(Path(args.out) / "contours.png", args.data, args.volunteers, segmenters)
+    ContourFigure(Path(args.out) / "contours.png", args.data, args.volunteers, segmenters, looks=args.looks)
     print(TableMarkdown(table), end="")
     _log.info("wrote %s, %s", md, js)
     return 0

@@ -66,6 +66,9 @@ class TrainConfig:
     plateau_steps: int = 10
     # Floor of the learning rate.
     min_learning_rate: float = 1e-6
+    # No decay before this many steps: the dice loss of a fresh network is flat near 1 at first,
+    # which the plateau rule would take for convergence.
+    plateau_warmup_steps: int = 150
     # At most this many training frames (0 = all); a random subset, fixed by the seed.
     max_frames: int = 0
     # Seed of torch, numpy and the frame order.

@@ -53,15 +53,17 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
 
 def EvaluateDataset(data_root, volunteers, segmenters: dict, *, looks=None) -> dict:
     """{volunteer: {model: {metric: [mean, sd], "frames": n, "jitter_px": j, ...}}} over the
-    sweeps of each volunteer; ``segmenters`` maps a model name to its Segmenter."""
+    sweeps of each volunteer; ``segmenters`` maps a model name to its Segmenter. With ``looks``
+    one row per volunteer and look, keyed ``"V5 probe7"``."""
     table = {}
-    for v in volunteers:
-        entries = ListSweeps(data_root, volunteers=[v], looks=looks)
-        table[v] = {}
+    groups = [(v, None, v) for v in volunteers] if not looks else [(v, [k], f"{v} {k}") for v in volunteers for k in looks]
+    for v, look, key in groups:
+        entries = ListSweeps(data_root, volunteers=[v], looks=look)
+        table[key] = {}
         for name, seg in segmenters.items():
             per = [EvaluateFolder(seg, e.path) for e in entries]
             row = {m: np.concatenate([p[m] for p in per]) for m in METRICS}
-            table[v][name] = {**{m: [float(np.mean(x)), float(np.std(x))] for m, x in row.items()},
+            table[key][name] = {**{m: [float(np.mean(x)), float(np.std(x))] for m, x in row.items()},
                               "frames": int(len(row["dice"])),
                               "empty_truth": int(sum(p["empty_truth"] for p in per)),
                               "jitter_px": float(np.nanmean([p["jitter_px"] for p in per])),
@@ -81,12 +83,12 @@ def TableMarkdown(table: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def ContourFigure(path, data_root, volunteers, segmenters: dict, *, per_volunteer: int = 3) -> Path:
+def ContourFigure(path, data_root, volunteers, segmenters: dict, *, per_volunteer: int = 3, looks=None) -> Path:
     """PNG: a few frames per volunteer with the truth (green) and each network's contour."""
     colours = [(255, 80, 0), (0, 0, 255), (255, 0, 255)]
     tiles = []
     for v in volunteers:
-        entry = ListSweeps(data_root, volunteers=[v])[0]
+        entry = ListSweeps(data_root, volunteers=[v], looks=looks)[0]
         folder = LoadFrameFolder(entry.path, require_masks=True)
         n = len(folder)
         picks = np.linspace(n // 4, n - 1, per_volunteer).astype(int)

@@ -15,6 +15,8 @@ a :class:`~drake_us.segmentation.config.NetworkConfig`.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -74,11 +76,14 @@ class UNet(nn.Module):
         features: channels per level, finest first; the last level is the bottleneck.
         norm_groups: GroupNorm groups per block.
         dropout: dropout probability in the bottleneck block.
+        foreground_prior: initial foreground probability of every pixel (the head's bias); the
+            artery covers < 1 % of a frame, and starting from 0.5 everywhere the dice loss first
+            spends hundreds of steps pushing the background down (RetinaNet's prior init).
     """
 
     def __init__(self, *, in_channels: int = 1, out_channels: int = 1,
                  features: tuple[int, ...] = (8, 16, 32, 64, 128), norm_groups: int = 8,
-                 dropout: float = 0.0):
+                 dropout: float = 0.0, foreground_prior: float = 0.01):
         super().__init__()
         features = tuple(int(f) for f in features)
         if len(features) < 2:
@@ -93,6 +98,7 @@ class UNet(nn.Module):
         self.dec = nn.ModuleList(ConvBlock(2 * features[i], features[i], norm_groups=norm_groups)
                                  for i in range(n - 1))
         self.head = nn.Conv2d(features[0], out_channels, 1)
+        nn.init.constant_(self.head.bias, math.log(foreground_prior / (1.0 - foreground_prior)))
 
     @property
     def levels(self) -> int:
@@ -136,9 +142,10 @@ class OFUNet(UNet):
 
     def __init__(self, *, in_channels: int = 1, out_channels: int = 1,
                  features: tuple[int, ...] = (8, 16, 32, 64, 128), norm_groups: int = 8,
-                 dropout: float = 0.0, attention_channels: int = 16, mask_channels: int = 1):
+                 dropout: float = 0.0, foreground_prior: float = 0.01, attention_channels: int = 16,
+                 mask_channels: int = 1):
         super().__init__(in_channels=in_channels, out_channels=out_channels, features=features,
-                         norm_groups=norm_groups, dropout=dropout)
+                         norm_groups=norm_groups, dropout=dropout, foreground_prior=foreground_prior)
         n = self.levels
         self.mask_encoder = nn.ModuleList(
             nn.Sequential(nn.Conv2d(1 if i == 0 else mask_channels, mask_channels, 3, padding=1),

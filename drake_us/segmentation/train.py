@@ -1,10 +1,10 @@
 """Training of the U-Net and the OF-UNet (the paper's schedule) with checkpoints and resume.
 
-Dice loss, Adam at ``learning_rate`` divided by ten whenever the (smoothed) loss changed by less
-than ``plateau_delta`` for ``plateau_steps`` successive steps. Both networks see exactly the same
-frames in the same order with the same augmentation (one seed), so the comparison is fair: the
-U-Net only ignores the prior. Minibatch losses are noisy, so the plateau test runs on an
-exponential moving average (0.9) of the loss.
+Dice loss, Adam at ``learning_rate`` divided by ten whenever the loss changed by less than
+``plateau_delta`` for ``plateau_steps`` successive steps (the paper's rule, on the raw minibatch
+losses, after ``plateau_warmup_steps``). Both networks see exactly the same frames in the same
+order with the same augmentation (one seed), so the comparison is fair: the U-Net only ignores
+the prior.
 """
 
 from __future__ import annotations
@@ -47,14 +47,20 @@ class TrainResult:
 class PlateauSchedule:
     """The paper's rule: lr / 10 after ``steps`` successive changes of the loss below ``delta``."""
 
-    def __init__(self, lr: float, *, delta: float, steps: int, min_lr: float, smoothing: float = 0.9):
+    def __init__(self, lr: float, *, delta: float, steps: int, min_lr: float, smoothing: float = 0.0,
+                 warmup_steps: int = 0):
         self.lr, self.delta, self.steps, self.min_lr, self.smoothing = lr, delta, steps, min_lr, smoothing
+        self.warmup = warmup_steps
         self.ema = None
         self.count = 0
+        self.seen = 0
 
     def Update(self, loss: float) -> float:
         previous = self.ema
         self.ema = loss if previous is None else self.smoothing * previous + (1 - self.smoothing) * loss
+        self.seen += 1
+        if self.seen <= self.warmup:
+            return self.lr
         if previous is not None and abs(self.ema - previous) < self.delta:
             self.count += 1
             if self.count >= self.steps:
@@ -65,10 +71,11 @@ class PlateauSchedule:
         return self.lr
 
     def State(self) -> dict:
-        return {"lr": self.lr, "ema": self.ema, "count": self.count}
+        return {"lr": self.lr, "ema": self.ema, "count": self.count, "seen": self.seen}
 
     def Restore(self, state: dict) -> None:
         self.lr, self.ema, self.count = state["lr"], state["ema"], state["count"]
+        self.seen = state.get("seen", 0)
 
 
 def ValidationDice(model: str, config: SegmentationConfig, net, sweeps, max_frames: int) -> float:
@@ -141,7 +148,7 @@ def Train(data_root, model: str, out, config: SegmentationConfig | None = None, 
     steps_per_epoch = max(1, len(frames) // tc.batch_size)
     optimizer = torch.optim.Adam(net.parameters(), lr=tc.learning_rate)
     schedule = PlateauSchedule(tc.learning_rate, delta=tc.plateau_delta, steps=tc.plateau_steps,
-                               min_lr=tc.min_learning_rate)
+                               min_lr=tc.min_learning_rate, warmup_steps=tc.plateau_warmup_steps)
     losses, val_dice, step, wall0 = [], [], 0, 0.0
     if resume and out.is_file():
         data = ReadCheckpoint(out)
