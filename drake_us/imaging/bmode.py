@@ -89,17 +89,6 @@ def _CellIndex(coord: np.ndarray, cell: float) -> np.ndarray:
     return np.floor(coord * np.float32(1.0 / cell)).astype(np.int32).view(np.uint32)
 
 
-def _LinearWeights(n_fine: int, n_coarse: int) -> np.ndarray:
-    """(n_fine, n_coarse) linear-interpolation weights; the end nodes sit on the end samples."""
-    t = np.linspace(0.0, n_coarse - 1, n_fine)
-    i0 = np.minimum(np.floor(t).astype(int), n_coarse - 2)
-    f = t - i0
-    W = np.zeros((n_fine, n_coarse))
-    W[np.arange(n_fine), i0] = 1.0 - f
-    W[np.arange(n_fine), i0 + 1] = f
-    return W
-
-
 class BModeSimulator:
     """Simulates frames of one probe setting on one tissue (see the module docstring).
 
@@ -165,8 +154,12 @@ class BModeSimulator:
         self._noise_rows = (self._tgc_s[:, 0] * np.float32(10 ** (-self.config.tissue.noise_floor_dB / 20) / math.sqrt(2)))
         self._noise = rng.standard_normal(4 * self.nx * self.nz, dtype=np.float32)
         self._coarse_n = 33
-        self._coarse_Wz = _LinearWeights(self.nz, self._coarse_n)
-        self._coarse_Wx = _LinearWeights(self.nx, self._coarse_n)
+        # Where each output pixel's centre falls on the coarse grid of tissue coordinates (whose
+        # corner nodes sit on the simulation grid's corner pixels).
+        to_coarse = (self._coarse_n - 1) / (self.nx - 1), (self._coarse_n - 1) / (self.nz - 1)
+        self._texture_map_x, self._texture_map_z = np.meshgrid(
+            ((np.arange(self.W) + 0.5) * self.ox - 0.5).astype(np.float32) * np.float32(to_coarse[0]),
+            ((np.arange(self.H) + 0.5) * self.oz - 0.5).astype(np.float32) * np.float32(to_coarse[1]))
         rows_band = np.searchsorted(self.psf.band_edges, np.arange(self.nz), side="right") - 1
         self._elevation_rows = np.ascontiguousarray(
             self.psf.elevation[np.clip(rows_band, 0, len(self.psf.elevation) - 1)], dtype=np.float32)
@@ -233,8 +226,10 @@ class BModeSimulator:
         z = (self.y_I if z is None else z)[:, None]
         if not np.any(d > 0):
             return np.broadcast_to(z, (z.shape[0], d.shape[1])).copy()
-        s = z + d  # Newton on f(s) = s - d (1 - exp(-s / L)) - z, from the deep-tissue guess
-        for _ in range(4):
+        # Newton on f(s) = s - d (1 - exp(-s / L)) - z from the first-order guess; f is convex
+        # and d / L < 0.9, so three steps reach micrometres.
+        s = z + d * (1.0 - np.exp(-z / L))
+        for _ in range(3):
             e = np.exp(-s / L)
             s = s - (s - d * (1.0 - e) - z) / (1.0 - d / L * e)
         return s - d
@@ -245,16 +240,17 @@ class BModeSimulator:
         R = X_AI.rotation().matrix()
         p = (X_AI.translation()[None, None, :] + self.x_I[None, :, None] * R[:, 0][None, None, :]
              + depth_u[:, :, None] * R[:, 1][None, None, :])
-        # Coarse-to-fine: label every 4th pixel, then every pixel of the 4 x 4 blocks that border
-        # another label (features thinner than a block, 0.6 mm, are not in the anatomy).
+        # Coarse-to-fine: label every 4th pixel, then every pixel of the 4 x 4 blocks next to a
+        # block of another label (features thinner than a block, 0.6 mm, are not in the anatomy).
         s = 4
         coarse = self.tissue.LabelsAt(p[s // 2::s, s // 2::s].reshape(-1, 3)).reshape(
             len(range(s // 2, self.H, s)), len(range(s // 2, self.W, s)))
+        # A boundary between two coarse samples lies in one of their two blocks; any boundary
+        # passes between 4-neighbours somewhere, so those pairs are the blocks to refine.
         pad = np.pad(coarse, 1, mode="edge")
         uniform = np.ones(coarse.shape, bool)
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                uniform &= pad[1 + di:1 + di + coarse.shape[0], 1 + dj:1 + dj + coarse.shape[1]] == coarse
+        for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            uniform &= pad[1 + di:1 + di + coarse.shape[0], 1 + dj:1 + dj + coarse.shape[1]] == coarse
         labels = np.repeat(np.repeat(coarse, s, axis=0), s, axis=1)[:self.H, :self.W]
         refine = ~np.repeat(np.repeat(uniform, s, axis=0), s, axis=1)[:self.H, :self.W]
         if np.any(refine):
@@ -313,12 +309,11 @@ class BModeSimulator:
         return (cv2.dilate(lumen, kernel) > 0) & (lumen == 0)
 
     # ------------------------------------------------------------------------------------------
-    def _TissueCoordsOnGrid(self, X_AP: RigidTransform, delta: np.ndarray):
-        """Tissue coordinates (3 x (nz, nx)) of the central slice and d(along)/d(elevation) (nz, nx).
+    def _TissueCoordsCoarse(self, X_AP: RigidTransform, delta: np.ndarray) -> np.ndarray:
+        """(4, n, n): tissue coordinates (along, u, w) of the central slice and d(along)/d(elevation).
 
-        They vary smoothly over the plane: computed on a coarse grid whose corner nodes are the
-        corner pixels of the simulation grid, and interpolated bilinearly (two small matrix
-        products per channel).
+        They vary smoothly over the plane: computed on a coarse n x n grid whose corner nodes are
+        the corner pixels of the simulation grid, and interpolated bilinearly where used.
         """
         n = self._coarse_n
         gx = np.linspace(self.xs_I[0], self.xs_I[-1], n)
@@ -331,18 +326,18 @@ class BModeSimulator:
         h = 0.2e-3
         c0 = self.tissue.TissueCoords(p.reshape(-1, 3)).reshape(n, n, 3)
         c1 = self.tissue.TissueCoords((p + h * ey).reshape(-1, 3)).reshape(n, n, 3)
-        Wz, Wx = self._coarse_Wz, self._coarse_Wx
-        C = [np.ascontiguousarray((Wz @ c0[..., k] @ Wx.T).astype(np.float32)) for k in range(3)]
-        D = np.ascontiguousarray((Wz @ ((c1[..., 0] - c0[..., 0]) / h) @ Wx.T).astype(np.float32))
-        return C, D
+        return np.ascontiguousarray(np.concatenate([c0.transpose(2, 0, 1), ((c1[..., 0] - c0[..., 0]) / h)[None]]))
 
-    def _Texture(self, C) -> np.ndarray | None:
+    def _Texture(self, coarse: np.ndarray) -> np.ndarray | None:
         """Muscle-fibre texture (H, W) in [1 - f, 1 + f]: coarse cells elongated along the limb."""
-        f = self.config.tissue.fibre_texture
+        t = self.config.tissue
+        f = t.fibre_texture
         if f <= 0:
             return None
-        c = [cv2.resize(ck, (self.W, self.H), interpolation=cv2.INTER_NEAREST) for ck in C]
-        ia, iu, iw = _CellIndex(c[0], 3.0e-3), _CellIndex(c[1], 0.4e-3), _CellIndex(c[2], 0.4e-3)
+        c = [cv2.remap(np.ascontiguousarray(coarse[k], dtype=np.float32), self._texture_map_x, self._texture_map_z,
+                       cv2.INTER_LINEAR) for k in range(3)]
+        ia, iu, iw = (_CellIndex(c[0], t.fibre_cell_along_m), _CellIndex(c[1], t.fibre_cell_across_m),
+                      _CellIndex(c[2], t.fibre_cell_across_m))
         idx = _Mix(_Mix(ia + np.uint32(self._seed)) ^ (iu * np.uint32(0x9E3779B1)) ^ (iw * np.uint32(0x85EBCA77)))
         tex = cv2.GaussianBlur(self._texture_table[idx & np.uint32(0xFFFF)], (0, 0), 1.2)
         # A blurred uniform field has a smaller spread; rescaled to about +-f.
@@ -396,7 +391,7 @@ class BModeSimulator:
             raise DrakeUsError(f"the contact force must be a finite number >= 0 N, got {force_N}.")
         pressure = force_N / t.lens_contact_area_m2 if coupled.any() else 0.0
         labels = self._Labels(X_AP, depth_u)
-        C, D = self._TissueCoordsOnGrid(X_AP, np.where(coupled, delta, 0.0))
+        coarse = self._TissueCoordsCoarse(X_AP, np.where(coupled, delta, 0.0))
         # The gel fills a coupled column above the skin (a small gap), not air.
         above_skin = (labels == 0) & (np.cumsum(labels != 0, axis=0) == 0)
         L = t.compression_decay_m
@@ -414,7 +409,7 @@ class BModeSimulator:
             echo[wall] = t.vessel_wall_echogenicity
             r = t.vessel_wall_reflection
             imped[wall] = 1.66 * (1 + r) / (1 - r)
-        tex = self._Texture(C)
+        tex = self._Texture(coarse)
         if tex is not None:
             muscle = labels == self._muscle
             echo[muscle] *= tex[muscle]
@@ -437,7 +432,7 @@ class BModeSimulator:
         re = np.empty((self.nz, self.nx), np.float32)
         im = np.empty((self.nz, self.nx), np.float32)
         tcfg = self.config.tissue
-        kernels.SourceField(C[0], C[1], C[2], D, 1.0 / tcfg.scatterer_cell_m, 1.0 / tcfg.scatterer_cell_along_m,
+        kernels.SourceField(coarse, 1.0 / tcfg.scatterer_cell_m, 1.0 / tcfg.scatterer_cell_along_m,
                             self.slice_offsets_m, self._elevation_rows, self._table_re, self._table_im,
                             self._seed, np.ascontiguousarray(echo * amp), np.ascontiguousarray(spec * amp),
                             self._phase_re, self._phase_im, self.ox, self.oz, re, im)

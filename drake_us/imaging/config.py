@@ -141,8 +141,11 @@ class TissueConfig:
     scatterer_cell_m: float = 0.09e-3
     # Scatterer cell along the limb (muscle fibres, and the elevational coherence), m.
     scatterer_cell_along_m: float = 0.30e-3
-    # Relative strength of the muscle-fibre texture (0 = plain speckle).
+    # Relative strength of the muscle-fibre texture (0 = plain speckle), and its cells: fibre
+    # bundles along the limb and across it, m.
     fibre_texture: float = 0.6
+    fibre_cell_along_m: float = 3.0e-3
+    fibre_cell_across_m: float = 0.4e-3
     # Seed of the tissue's scatterer field (fixed in tissue coordinates).
     seed: int = 7
     # Depth over which the tissue's compression under the lens decays, m.

@@ -30,31 +30,49 @@ def _Cell(value, inv_cell):
 
 
 @numba.njit(cache=True, parallel=True, fastmath=True)
-def SourceField(c_along, c_u, c_w, d_along, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
+def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
                 echo_amp, spec_amp, phase_re, phase_im, ox, oz, out_re, out_im):
     """Echo sources on the simulation grid (nz, nx), written into out_re / out_im.
 
-    c_along, c_u, c_w: (nz, nx) tissue coordinates of the central slice, m; d_along: (nz, nx)
-    d(c_along)/d(elevation); offsets: (S,) elevation offsets, m; weights: (nz, S) elevation weights;
-    table_re/_im: (T,) complex Gaussian table, T a power of two; echo_amp, spec_amp: (H, W) diffuse
-    and specular amplitudes on the output grid (nearest-upsampled by ox, oz; specular echoes on
-    the first simulation row of each output row); phase_re/_im: (nz,) round-trip phase per row.
+    coarse: (4, n, n) tissue coordinates (along, u, w) of the central slice and d(along)/d(elevation)
+    on a coarse grid whose corner nodes sit on the grid's corner pixels (bilinear in between), m;
+    offsets: (S,) elevation offsets, m; weights: (nz, S) elevation weights; table_re/_im: (T,)
+    complex Gaussian table, T a power of two; echo_amp, spec_amp: (H, W) diffuse and specular
+    amplitudes on the output grid (nearest-upsampled by ox, oz; specular echoes on the first
+    simulation row of each output row); phase_re/_im: (nz,) round-trip phase per row.
     """
-    nz, nx = c_along.shape
+    nz, nx = out_re.shape
+    n = coarse.shape[1]
     S = offsets.shape[0]
     mask = table_re.shape[0] - 1
+    sz = (n - 1) / max(nz - 1, 1)
+    sx = (n - 1) / max(nx - 1, 1)
     for k in numba.prange(nz):
         ko = k // oz
         first_row = (k % oz) == 0
+        fz = k * sz
+        kz = min(int(fz), n - 2)
+        az = fz - kz
         for i in range(nx):
             io = i // ox
             a = echo_amp[ko, io]
             sr = 0.0
             si = 0.0
             if a != 0.0:
-                base = _Fmix32(_Fmix32(_Cell(c_w[k, i], inv_cell) + seed) ^ ((_Cell(c_u[k, i], inv_cell) * 0x9E3779B1) & 0xFFFFFFFF))
+                fx = i * sx
+                kx = min(int(fx), n - 2)
+                ax = fx - kx
+                w00 = (1 - az) * (1 - ax)
+                w01 = (1 - az) * ax
+                w10 = az * (1 - ax)
+                w11 = az * ax
+                c = np.empty(4)
+                for ch in range(4):
+                    c[ch] = (w00 * coarse[ch, kz, kx] + w01 * coarse[ch, kz, kx + 1]
+                             + w10 * coarse[ch, kz + 1, kx] + w11 * coarse[ch, kz + 1, kx + 1])
+                base = _Fmix32(_Fmix32(_Cell(c[2], inv_cell) + seed) ^ ((_Cell(c[1], inv_cell) * 0x9E3779B1) & 0xFFFFFFFF))
                 for j in range(S):
-                    ia = _Cell(c_along[k, i] + offsets[j] * d_along[k, i], inv_along)
+                    ia = _Cell(c[0] + offsets[j] * c[3], inv_along)
                     idx = _Fmix32(base ^ ((ia * 0x27D4EB2F) & 0xFFFFFFFF)) & mask
                     w = weights[k, j]
                     sr += w * table_re[idx]
