@@ -21,10 +21,13 @@ _log = logging.getLogger(__name__)
 
 def _AddPipelineOptions(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output directory (created if missing)")
-    parser.add_argument("--skin-spacing-mm", type=float, default=1.0,
-                        help="grid cell of the dense skin cloud, mm (default: %(default)s)")
-    parser.add_argument("--centerline-spacing-mm", type=float, default=1.0,
-                        help="arc length between centerline points, mm (default: %(default)s)")
+    parser.add_argument("--config", help="atlas pipeline config YAML (AtlasPipelineConfig, "
+                        "drake_us/atlas/pipeline/atlas.py); the options below override it")
+    parser.add_argument("--skin-spacing-mm", type=float, default=None,
+                        help="grid cell of the dense skin cloud, mm (default: the config's, 1)")
+    parser.add_argument("--centerline-spacing-mm", type=float, default=None,
+                        help="arc length between centerline points, mm (default: the config's, "
+                        "1)")
     parser.add_argument("--no-report", action="store_true", help="skip report.png")
 
 
@@ -68,14 +71,22 @@ def Register(subparsers) -> None:
 
 
 def _Config(args):
-    from drake_us.atlas.pipeline import AtlasPipelineConfig
+    from drake_us.atlas.pipeline import LoadAtlasPipelineConfig
 
     for name in ("skin_spacing_mm", "centerline_spacing_mm", "voxel_mm"):
         value = getattr(args, name)
-        if not (math.isfinite(value) and value > 0):
+        if value is not None and not (math.isfinite(value) and value > 0):
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number.")
-    return AtlasPipelineConfig(skin_spacing_m=args.skin_spacing_mm * 1e-3,
-                               centerline_spacing_m=args.centerline_spacing_mm * 1e-3)
+    config = LoadAtlasPipelineConfig(args.config)
+    if args.skin_spacing_mm is not None:
+        config.skin_spacing_m = args.skin_spacing_mm * 1e-3
+    if args.centerline_spacing_mm is not None:
+        config.centerline_spacing_m = args.centerline_spacing_mm * 1e-3
+    for name in ("skin_spacing_m", "centerline_spacing_m", "skin_mls_radius_m"):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value > 0):
+            raise DrakeUsError(f"the atlas pipeline setting {name} must be a positive number.")
+    return config
 
 
 def _Summary(atlas, out: Path) -> str:

@@ -31,10 +31,13 @@ def Register(subparsers) -> None:
                         help="torque-mode variant to run (default: SimScan)")
     parser.add_argument("--path", type=Path, default=None,
                         help="probe-pose path CSV (N rows x,y,z,qw,qx,qy,qz; a header is allowed)")
-    parser.add_argument("--target-force", type=float, default=5.0,
-                        help="contact force to hold along the beam, N (default: %(default)s)")
-    parser.add_argument("--scan-speed", type=float, default=0.010,
-                        help="probe speed along the path, m/s (default: %(default)s)")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="scan config YAML (ScanRunConfig in drake_us/control/config.py: "
+                        "scan, impedance, safety); the options below override it")
+    parser.add_argument("--target-force", type=float, default=None,
+                        help="contact force to hold along the beam, N (default: the config's, 5)")
+    parser.add_argument("--scan-speed", type=float, default=None,
+                        help="probe speed along the path, m/s (default: the config's, 0.01)")
     parser.add_argument("--out", type=Path, default=None,
                         help="folder for force_log.csv and summary.json")
     parser.set_defaults(func=_RunScan)
@@ -56,14 +59,24 @@ def _ReadPath(path: Path) -> np.ndarray:
 def _RunScan(args: argparse.Namespace) -> int:
     for name in ("target_force", "scan_speed"):
         value = getattr(args, name)
-        if not (math.isfinite(value) and value > 0):
+        if value is not None and not (math.isfinite(value) and value > 0):
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
+    from drake_us.control.config import LoadScanRunConfig
     from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
-    from drake_us.control.safety import SafetyConfig
+    from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
+    from drake_us.control.safety import ValidateSafetyConfig
     from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray
-    from drake_us.planning.scan_plan import PlanScan, ScanConfig
-    from drake_us.planning.timing import TimingConfig
+    from drake_us.planning.scan_plan import PlanScan
     from drake_us.scenario import LoadScenario
+
+    run = LoadScanRunConfig(args.config)
+    if args.target_force is not None:
+        run.scan.target_force_N = args.target_force
+    if args.scan_speed is not None:
+        run.scan.timing.scan_speed_m_s = args.scan_speed
+    run.impedance.target_force_N = run.scan.target_force_N
+    ValidateSafetyConfig(run.safety)
+    ValidateImpedanceConfig(run.impedance, force_limit_N=run.safety.force_limit_N)
 
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
     if scenario.hardware:
@@ -73,11 +86,8 @@ def _RunScan(args: argparse.Namespace) -> int:
         poses = PosesFromArray(_ReadPath(args.path))
     else:
         poses = PlaceholderArmTopPath(scenario.patient.X_WA.GetDeterministicValue())
-    safety = SafetyConfig()
-    config = ScanConfig(target_force_N=args.target_force,
-                        timing=TimingConfig(scan_speed_m_s=args.scan_speed))
-    plan = PlanScan(scenario, poses, config, force_limit_N=safety.force_limit_N)
-    logs, _ = SimulateScan(scenario, plan, safety=safety)
+    plan = PlanScan(scenario, poses, run.scan, force_limit_N=run.safety.force_limit_N)
+    logs, _ = SimulateScan(scenario, plan, impedance=run.impedance, safety=run.safety)
     metrics = MeasureScan(scenario, logs)
     summary = {
         "sim_s": round(logs.sim_s, 3), "wall_s": round(logs.wall_s, 2),

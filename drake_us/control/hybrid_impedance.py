@@ -12,7 +12,7 @@ dynamically consistent null space. Torque and velocity limits are enforced by a 
 Wrenches and twists in P are ordered ``[rx, ry, rz, x, y, z]``.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 import math

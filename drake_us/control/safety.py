@@ -5,7 +5,7 @@ intervention started; RETRACT moves the probe back along its beam axis and then 
 an e-stop goes straight to STOPPED. Interventions latch: leaving them is an operator decision.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 import enum

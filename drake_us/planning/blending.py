@@ -7,7 +7,7 @@ time-optimal, jerk-limited profile, one control period at a time. It is stateles
 keeps (position, velocity, acceleration) in its Context and passes them in.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import atexit
 import dataclasses

@@ -10,7 +10,7 @@ patient. The free-space moves between home and the path are straight lines in jo
 :meth:`PathIk.MoveClearance` checks them densely, probe included.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 

@@ -8,7 +8,7 @@ arm or probe through the table or patient, infeasible timing) runs here, so a ba
 DrakeUsError before a single command reaches the robot.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 import time

@@ -7,7 +7,7 @@ probe's arc length as an eighth path coordinate whose "velocity limit" is that s
 derivative along the path is exactly the probe's speed.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 import typing

@@ -186,3 +186,39 @@ def test_default_atlas_is_v1(capsys, tmp_path):
     c = np.loadtxt(tmp_path / "vessels" / "radial.csv", delimiter=",", skiprows=1)
     assert 1.0e-3 < c[:, 3].mean() < 1.4e-3
     assert (tmp_path / "report.png").stat().st_size > 10000
+
+
+def test_atlas_config_file_reaches_the_pipeline(capsys, tmp_path):
+    labels, label_map, landmarks = _WriteUserMri(tmp_path)
+    config = tmp_path / "atlas.yaml"
+    config.write_text("centerline_spacing_m: 0.002\nskin_smooth_iterations: 4\n")
+    out = tmp_path / "atlas"
+    code, _, err = _Run(capsys, ["atlas", "--labels", labels, "--label-map", label_map,
+                                 "--landmarks", landmarks, "--config", config, "--out", out,
+                                 "--no-report"])
+    assert code == 0, err
+    meta = json.loads((out / "atlas.json").read_text())["config"]
+    assert meta["centerline_spacing_m"] == 0.002 and meta["skin_smooth_iterations"] == 4
+    c = np.loadtxt(out / "vessels" / "radial.csv", delimiter=",", skiprows=1)
+    step = np.linalg.norm(np.diff(c[:, :3], axis=0), axis=1)
+    assert abs(np.median(step) - 0.002) < 2e-4  # 2 mm apart, not the default 1 mm
+    # A command-line option overrides the file.
+    code, _, err = _Run(capsys, ["atlas", "--labels", labels, "--label-map", label_map,
+                                 "--landmarks", landmarks, "--config", config, "--out", out,
+                                 "--no-report", "--centerline-spacing-mm", "1.5"])
+    assert code == 0, err
+    assert json.loads((out / "atlas.json").read_text())["config"]["centerline_spacing_m"] == 0.0015
+
+
+@pytest.mark.parametrize("text, message", [
+    ("skin_spacing_m: 0.001\nno_such_key: 1\n", "not valid"),
+    ("skin_spacing_m: -0.001\n", "skin_spacing_m must be a positive"),
+])
+def test_atlas_refuses_a_bad_config_file(capsys, tmp_path, text, message):
+    config = tmp_path / "atlas.yaml"
+    config.write_text(text)
+    code, _, err = _Run(capsys, ["atlas", "--config", config, "--out", tmp_path / "atlas"])
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], err
+    assert not (tmp_path / "atlas").exists()

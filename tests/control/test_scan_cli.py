@@ -27,3 +27,27 @@ def test_scan_refuses_nan_and_unreachable_paths(tmp_path, capsys):
     assert main(["scan", "--path", str(far)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unreachable" in err[0]
+
+
+def test_scan_config_file_reaches_the_plan_and_the_supervisor(tmp_path, capsys):
+    # A force limit of 4 N in the file makes the default 5 N target unsafe: the refusal quotes
+    # the file's limit, so the safety section arrived; --target-force under it passes that check
+    # and the file's bad scan section (a contact force above the target) is refused instead.
+    config = tmp_path / "scan.yaml"
+    config.write_text("safety:\n  force_limit_N: 4.0\nscan:\n  contact_force_N: 3.5\n")
+    out = tmp_path / "out"
+    assert main(["scan", "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "limit of 4 N" in err[0], err
+    assert main(["scan", "--config", str(config), "--target-force", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "contact-detection force" in err[0], err
+    assert not (out / "force_log.csv").exists()
+
+
+def test_scan_refuses_a_bad_config_file(tmp_path, capsys):
+    config = tmp_path / "scan.yaml"
+    config.write_text("impedance:\n  no_such_gain: 1.0\n")
+    assert main(["scan", "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scan config" in err[0] and "not valid" in err[0], err

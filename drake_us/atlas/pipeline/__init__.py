@@ -18,6 +18,7 @@ from drake_us.atlas.pipeline.atlas import (
     AtlasPipelineConfig,
     BuildAtlasFromLabels,
     LoadAtlas,
+    LoadAtlasPipelineConfig,
     LoadAtlasInputs,
     SaveAtlas,
 )
@@ -38,7 +39,7 @@ from drake_us.atlas.pipeline.trajectory import NearestSkinPoints
 
 __all__ = [
     "AtlasData", "AtlasPipelineConfig", "BuildAtlasFromLabels", "DenseSkinCloud",
-    "ExtractCenterline", "GridFromAffine", "LANDMARK_NAMES", "LoadAtlas", "LoadAtlasInputs",
+    "ExtractCenterline", "GridFromAffine", "LANDMARK_NAMES", "LoadAtlas", "LoadAtlasInputs", "LoadAtlasPipelineConfig",
     "LoadLabelMap", "LoadLabelVolume", "LoadLandmarks", "MeasureCrossSectionRadii",
     "NearestSkinPoints", "SaveAtlas", "SaveLabelVolume", "SkinMeshFromMask",
     "VESSEL_LABEL_NAMES", "VoxelGrid", "WriteReport",

@@ -20,7 +20,7 @@ our own atlas that is the arm frame A. A vessel whose label is absent is left ou
 written); a volume with neither artery is refused.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
 import logging
@@ -64,6 +64,18 @@ class AtlasPipelineConfig:
     landmark_margin_m: float = 0.05
     # Seed of the random sampling of the skin mesh (the result is reproducible).
     seed: int = 0
+
+
+def LoadAtlasPipelineConfig(path: "str | Path | None" = None) -> AtlasPipelineConfig:
+    """Reads an AtlasPipelineConfig from YAML (omitted keys keep their defaults); None -> the
+    defaults. Example::
+
+        skin_spacing_m: 0.0015
+        skin_smooth_iterations: 20
+    """
+    from drake_us.yaml_config import LoadConfigFile
+
+    return LoadConfigFile(AtlasPipelineConfig, path, what="atlas pipeline config")
 
 
 @dataclass
