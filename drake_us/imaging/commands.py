@@ -28,6 +28,8 @@ def Register(subparsers) -> None:
     who = sim.add_mutually_exclusive_group()
     who.add_argument("--volunteer", default="V1", help="fixed subject V1..V6 (default: %(default)s)")
     who.add_argument("--seed", type=int, help="a random subject drawn from this seed instead")
+    who.add_argument("--atlas", type=Path, help="an atlas folder (drake-us atlas / volunteer: labels.nii.gz, "
+                                                "labels.json, trajectory.csv) to image instead of the anatomy model")
     sim.add_argument("--elbow-deg", type=float, default=140.0, help="elbow angle, deg (default: %(default)s)")
     sim.add_argument("--path", type=Path, help="probe-pose path CSV x,y,z,qw,qx,qy,qz (X_BP on the skin, robot "
                                                "base; as drake-us register writes) instead of the artery path")
@@ -74,17 +76,22 @@ def _Simulate(args) -> int:
         if not math.isfinite(value) or value < 0 or (name == "--speed-mm-s" and value == 0):
             raise DrakeUsError(f"{name} must be a positive number, got {value}.")
     config = _Config(args.config)
-    subject = RandomSubject(args.seed) if args.seed is not None else GetSubject(args.volunteer)
-    model = ArmModel(subject, args.elbow_deg)
     X_BA, X_PI = _Station()
+    if args.atlas is not None:
+        from drake_us.imaging.tissue import LoadAtlasTissue
+
+        tissue, path_A = LoadAtlasTissue(args.atlas)
+    else:
+        subject = RandomSubject(args.seed) if args.seed is not None else GetSubject(args.volunteer)
+        model = ArmModel(subject, args.elbow_deg)
+        tissue = AnalyticTissue(model)
+        path_A = ArterySkinPath(model, config.target_vessel)
     if args.path is not None:
         path_A = [X_BA.inverse() @ X for X in ReadPosePathCsv(args.path)]
-    else:
-        path_A = ArterySkinPath(model, config.target_vessel)
     press = args.force_N / config.tissue.contact_stiffness_N_m
     t, poses = SweepPoses(path_A, speed_m_s=args.speed_mm_s * 1e-3, frame_rate_Hz=config.image.frame_rate_Hz,
                           press_depth_m=press)
-    simulator = BModeSimulator(AnalyticTissue(model), config, X_PI=X_PI)
+    simulator = BModeSimulator(tissue, config, X_PI=X_PI)
     out = SimulateSweep(simulator, t, poses, args.out, X_BA=X_BA, forces_N=args.force_N, progress=not args.quiet)
     SaveCalibration(out / "X_BA.yaml", Calibration(X=X_BA, parent="B", child="A",
                                                    method="simulation: the volunteer's pose on the table"))

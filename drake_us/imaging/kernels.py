@@ -9,7 +9,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_M32 = np.uint64(0xFFFFFFFF)
+# OpenMP or numba's own work queue; the TBB layer is tried last (an old TBB only warns).
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 
 @numba.njit(cache=True, inline="always")

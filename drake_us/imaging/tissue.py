@@ -8,7 +8,8 @@ A tissue answers two questions about points p_A (N, 3) in its own frame A (metre
   moves, and a bent elbow carries its speckle along).
 
 ``AnalyticTissue`` wraps the anatomy model (exact labels, tube coordinates); ``LabelVolumeTissue``
-wraps a label volume such as the atlas's NIfTI (nearest voxel, the volume's x axis along the limb).
+wraps a label volume such as the atlas's NIfTI (nearest voxel, the volume's x axis along the limb;
+``LoadAtlasTissue`` reads an atlas folder).
 """
 
 from __future__ import annotations
@@ -77,15 +78,49 @@ class LabelVolumeTissue:
         return np.asarray(p_A, float)
 
 
-def LoadLabelVolumeTissue(path) -> LabelVolumeTissue:
-    """A NIfTI label volume (``labels.nii.gz`` of ``drake-us atlas`` / ``volunteer``)."""
+def LoadAtlasTissue(atlas_dir) -> tuple[LabelVolumeTissue, list]:
+    """The label volume of an atlas folder (``drake-us atlas`` / ``volunteer``) and its radial path.
+
+    Labels are renamed to ours through the folder's ``labels.json`` (a user's MRI may number
+    them otherwise; tissues we do not model are imaged as muscle, with a warning). Returns the
+    tissue and the paper's scan path over the radial artery from the folder's ``trajectory.csv``
+    (skin points and normals), elbow -> wrist, as probe poses X_AP in the volume's frame.
+    """
+    import json
+    import logging
+    from pathlib import Path
+
     import nibabel as nib
 
+    from drake_us.atlas.pipeline import LoadAtlas
+    from drake_us.imaging.sweep import PosesFromRows
+    from drake_us.registration.probe_poses import ProbePoses
+
+    d = Path(atlas_dir)
+    atlas = LoadAtlas(d)  # checks the folder's files and their row counts
     try:
-        image = nib.load(str(path))
+        label_map = json.loads((d / "labels.json").read_text())
+        image = nib.load(str(d / "labels.nii.gz"))
         data = np.asarray(image.dataobj)
-    except Exception as e:  # nibabel raises many types for a corrupt or missing file
-        raise DrakeUsError(f"cannot read the label volume {path}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
-    if data.ndim != 3 or not np.issubdtype(data.dtype, np.integer) or data.min() < 0 or data.max() > 255:
-        raise DrakeUsError(f"the label volume {path} must hold 3D integer labels 0..255.")
-    return LabelVolumeTissue(data.astype(np.uint8), image.affine)
+    except Exception as e:  # nibabel and json raise many types for corrupt files
+        raise DrakeUsError(f"cannot read the atlas labels in {d}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    if data.ndim != 3 or not np.issubdtype(data.dtype, np.integer):
+        raise DrakeUsError(f"the atlas labels in {d} must be a 3D integer volume.")
+    lut = np.zeros(int(max(data.max(), max(label_map.values(), default=0))) + 1, np.uint8)
+    unknown = []
+    for name, value in label_map.items():
+        if name in LABEL_VALUES:
+            lut[int(value)] = LABEL_VALUES[name]
+        elif int(value) != 0:
+            lut[int(value)] = LABEL_VALUES["muscle"]
+            unknown.append(name)
+    if unknown:
+        logging.getLogger(__name__).warning("atlas labels %s are imaged as muscle", ", ".join(unknown))
+    tissue = LabelVolumeTissue(lut[np.clip(data, 0, len(lut) - 1)], image.affine)
+    rows = atlas.trajectory[atlas.trajectory_vessel == "radial"]
+    if len(rows) < 2:
+        raise DrakeUsError(f"the atlas {d} has no radial-artery trajectory.")
+    rows = rows[::-1]  # trajectory.csv runs wrist -> elbow; sweeps go elbow -> wrist
+    step = np.concatenate([[1.0], np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)])
+    rows = rows[step > 1e-6]
+    return tissue, PosesFromRows(ProbePoses(rows[:, :3], rows[:, 3:], 5.0e-3))

@@ -134,3 +134,13 @@ def test_simulate_command_refuses_a_path_with_wrong_columns(tmp_path, capsys, te
     csv.write_text(text)
     assert main(["ultrasound", "simulate", "--path", str(csv), "--out", str(tmp_path / "x")]) == 2
     assert "path" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_simulate_command_on_an_atlas_folder(tmp_path, capsys):
+    """``drake-us volunteer`` writes an atlas folder; ``ultrasound simulate --atlas`` images its volume."""
+    assert main(["volunteer", "--id", "V5", "--elbow-deg", "130", "--out", str(tmp_path / "v5")]) == 0
+    assert main(["ultrasound", "simulate", "--atlas", str(tmp_path / "v5"), "--speed-mm-s", "30", "--quiet",
+                 "--out", str(tmp_path / "us")]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["frames"] > 100 and summary["target_visible_fraction"] >= 0.95

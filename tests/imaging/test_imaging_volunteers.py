@@ -7,6 +7,7 @@ from pydrake.math import RigidTransform
 
 from drake_us.atlas.anatomy import ArmModel, GetSubject
 from drake_us.atlas.anatomy.labels import LABELS
+from drake_us.errors import DrakeUsError
 from drake_us.imaging.bmode import BModeSimulator
 from drake_us.imaging.config import UltrasoundConfig
 from drake_us.imaging.sweep import ArterySkinPath, SweepPoses
@@ -129,3 +130,47 @@ def test_speckle_stays_with_the_tissue_along_a_sweep():
     assert muscle.sum() > 5000
     assert Ncc(a, again) > 0.9  # same pose: only the electronic noise differs
     assert abs(Ncc(a, far)) < 0.2  # 10 mm on: other tissue, other speckle
+
+
+def test_a_label_volume_is_imaged_like_the_model(tmp_path):
+    """An atlas-style NIfTI label volume (its own label numbers, remapped by labels.json)."""
+    import json
+
+    import nibabel as nib
+    from pydrake.math import RollPitchYaw
+
+    from drake_us.imaging.tissue import LabelVolumeTissue, LoadAtlasTissue
+
+    # 40 x 50 x 25 mm at 0.25 mm: skin 1.5 mm, fat 2 mm, muscle below a surface at z = 20 mm, and
+    # an artery of 1.2 mm radius along x, 6 mm deep. A user's numbering: 5 skin, 6 fat, 7 muscle, 9 artery.
+    vs = 0.25e-3
+    x, y, z = np.meshgrid(*(np.arange(n) * vs for n in (160, 200, 100)), indexing="ij")
+    vol = np.zeros(x.shape, np.uint8)
+    vol[z <= 20e-3] = 5
+    vol[z <= 18.5e-3] = 6
+    vol[z <= 16.5e-3] = 7
+    vol[np.hypot(y - 25e-3, z - 14e-3) < 1.2e-3] = 9
+    affine = np.diag([vs * 1e3] * 3 + [1.0])
+    names = {"background": 0, "skin": 5, "fat": 6, "muscle": 7, "radial_artery": 9}
+    lut = np.zeros(256, np.uint8)
+    for n, v in names.items():
+        lut[v] = LABELS.get(n, 0)
+    tissue = LabelVolumeTissue(lut[vol], affine)
+    # Probe on the surface over the artery, beam down (-z), array across it (along y), pressed 1 mm.
+    X_AP = RigidTransform(RollPitchYaw(np.pi, 0, -np.pi / 2), [20e-3, 25e-3, 19e-3])
+    sim = BModeSimulator(tissue)
+    frame = sim.Simulate(X_AP, force_N=2.0)
+    assert frame.coupled.all()
+    width, _ = _Extent_mm(frame.mask, (sim.sx, sim.sy))
+    assert 2.4 - 0.5 <= width <= 2.4 + 0.5  # 0.25 mm voxels
+    rows = np.nonzero(frame.mask.any(axis=1))[0]
+    # 6 mm under the skin; the lens 1 mm in pushes the tissue there 1 mm exp(-6 / 12) down.
+    L = sim.config.tissue.compression_decay_m
+    assert abs((rows.mean() + 0.5) * sim.sy - (6e-3 - 1e-3 + 1e-3 * np.exp(-6e-3 / L))) < 0.25e-3
+    core = cv2.erode(frame.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0  # away from the wall
+    assert np.median(frame.image[core]) < 0.3 * np.median(frame.image[frame.labels == LABELS["muscle"]])
+    # The same volume written as an atlas folder's labels, read back with the remap.
+    (tmp_path / "labels.json").write_text(json.dumps(names))
+    nib.save(nib.Nifti1Image(vol, affine), str(tmp_path / "labels.nii.gz"))
+    with pytest.raises(DrakeUsError, match="landmarks"):
+        LoadAtlasTissue(tmp_path)  # not a whole atlas folder: refused with the missing file named
