@@ -22,7 +22,7 @@ from drake_us.control.supervisor_system import SafetySupervisor
 from drake_us.errors import DrakeUsError
 from drake_us.planning.scan_plan import ScanPlan
 from drake_us.planning.trajectory_source import ScanTrajectorySource
-from drake_us.station import DriverCompensatesGravity, MakeScanStation
+from drake_us.station import MakeScanStation
 
 
 @dataclasses.dataclass
@@ -65,9 +65,11 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     """Builds the closed loop for ``plan`` on the station of ``scenario`` (sim or hardware).
 
     The scenario must drive the iiwa in torque mode (``SimScan`` / ``HardwareScan``). ``station``
-    may be given to use a station built elsewhere with the same exported ports (tests), with
-    ``add_gravity`` saying whether its torque input needs gravity compensation (default: the
-    station's driver decides, see ``DriverCompensatesGravity``). The simulated station is built
+    may be given to use a station built elsewhere with the same exported ports (tests); it then
+    needs ``add_gravity``, whether its torque input needs gravity compensation from the
+    controller. ``MakeScanStation``'s stations never do: Drake's simulated iiwa driver and the
+    real iiwa (FRI torque mode) both add gravity compensation to the commanded torque in every
+    control mode, so ``add_gravity`` must then be False or left out. The simulated station is built
     without its RGB-D camera unless ``with_camera``: nothing in the scan loop reads it, and its
     renderer would cost the 1 kHz loop about 8 % (see ``MakeScanStation``).
     """
@@ -77,6 +79,7 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     if impedance.target_force_N != plan.config.target_force_N:
         raise DrakeUsError("the controller's and the plan's target forces differ")
     builder = DiagramBuilder()
+    given_station = station is not None
     if station is None:
         station = MakeScanStation(scenario, meshcat, lcm=lcm, camera=with_camera)
     builder.AddSystem(station)
@@ -85,7 +88,13 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
             f"scenario drives the iiwa in '{scenario.iiwa_driver.control_mode}' mode; the scan "
             "controller needs torque_only (use SimScan or HardwareScan)")
     if add_gravity is None:
-        add_gravity = not DriverCompensatesGravity(scenario)
+        if given_station:
+            raise DrakeUsError("a station given to MakeScanDiagram needs add_gravity: whether its "
+                               "torque input needs gravity compensation")
+        add_gravity = False
+    elif add_gravity and not given_station:
+        raise DrakeUsError("MakeScanStation's iiwa drivers compensate gravity; add_gravity=True "
+                           "would add it twice")
     robot = MakeRobotModel(scenario)
     source = builder.AddSystem(ScanTrajectorySource(plan, period_s=impedance.period_s))
     controller = builder.AddSystem(HybridImpedanceController(robot, impedance, add_gravity=add_gravity))

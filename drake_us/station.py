@@ -88,17 +88,6 @@ IIWA_STATUS_CHANNEL = "IIWA_STATUS"
 NUM_IIWA_JOINTS = 7
 
 
-def DriverCompensatesGravity(scenario: Scenario) -> bool:
-    """True: the iiwa driver adds gravity compensation, so a controller must not add it again.
-
-    Drake's simulated iiwa driver and the real iiwa (FRI) compensate gravity in every control mode,
-    torque mode included; only a raw MultibodyPlant's actuation input would need it from the
-    controller. This station always drives the arm through one of the two drivers.
-    """
-    del scenario  # every variant of this station goes through a driver
-    return True
-
-
 def MakeScanStation(
     scenario: Scenario,
     meshcat: Meshcat | None = None,
