@@ -58,8 +58,9 @@ class BModeFrame:
 
     ``image`` (H, W) uint8 B-mode; ``labels`` (H, W) uint8 tissue labels in the image plane
     (compressed); ``mask`` (H, W) bool the target vessel where the probe is in contact;
-    ``vessel_ids`` (H, W) uint8 every artery's label value there, 0 elsewhere; ``coupled`` (W,) bool columns in acoustic contact; ``penetration_m`` (W,) lens
-    depth below the undeformed skin (negative: gap); ``envelope`` the linear envelope before TGC
+    ``vessel_ids`` (H, W) uint8 every artery's label value there, 0 elsewhere; ``coupled`` (W,)
+    bool columns in acoustic contact; ``penetration_m`` (W,) lens depth below the undeformed skin
+    (negative: gap); ``envelope`` the linear envelope before TGC
     and compression on the simulation grid (rows = depth) when asked for, with
     ``envelope_spacing_m`` [lateral, axial] and ``envelope_origin_m`` [x0, z0] of sample [0, 0] in I.
     """
@@ -73,20 +74,6 @@ class BModeFrame:
     envelope: np.ndarray | None = None
     envelope_spacing_m: tuple = (0.0, 0.0)
     envelope_origin_m: tuple = (0.0, 0.0)
-
-
-def _Mix(h: np.ndarray) -> np.ndarray:
-    """A 32-bit integer hash finaliser (MurmurHash3's fmix32), vectorised; wraps modulo 2^32."""
-    h = h ^ (h >> np.uint32(16))
-    h = h * np.uint32(0x85EBCA6B)
-    h = h ^ (h >> np.uint32(13))
-    h = h * np.uint32(0xC2B2AE35)
-    return h ^ (h >> np.uint32(16))
-
-
-def _CellIndex(coord: np.ndarray, cell: float) -> np.ndarray:
-    """Integer cell of each coordinate, as uint32 (two's complement wrap for negatives)."""
-    return np.floor(coord * np.float32(1.0 / cell)).astype(np.int32).view(np.uint32)
 
 
 class BModeSimulator:
@@ -336,10 +323,9 @@ class BModeSimulator:
             return None
         c = [cv2.remap(np.ascontiguousarray(coarse[k], dtype=np.float32), self._texture_map_x, self._texture_map_z,
                        cv2.INTER_LINEAR) for k in range(3)]
-        ia, iu, iw = (_CellIndex(c[0], t.fibre_cell_along_m), _CellIndex(c[1], t.fibre_cell_across_m),
-                      _CellIndex(c[2], t.fibre_cell_across_m))
-        idx = _Mix(_Mix(ia + np.uint32(self._seed)) ^ (iu * np.uint32(0x9E3779B1)) ^ (iw * np.uint32(0x85EBCA77)))
-        tex = cv2.GaussianBlur(self._texture_table[idx & np.uint32(0xFFFF)], (0, 0), 1.2)
+        cells = kernels.TextureCells(c[0], c[1], c[2], 1.0 / t.fibre_cell_along_m, 1.0 / t.fibre_cell_across_m,
+                                     self._seed, self._texture_table)
+        tex = cv2.GaussianBlur(cells, (0, 0), 1.2)
         # A blurred uniform field has a smaller spread; rescaled to about +-f.
         return np.clip((tex - 0.5) / 0.29 * f * 1.7 + 1.0, 1.0 - f, 1.0 + f)
 

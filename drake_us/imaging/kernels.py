@@ -115,3 +115,18 @@ def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env
                 for dc in range(ox):
                     acc += r[v * oz + dk, u * ox + dc]
             out_env[v, u] = acc * scale
+
+
+@numba.njit(cache=True, parallel=True)
+def TextureCells(c_along, c_u, c_w, inv_along, inv_across, seed, table):
+    """(H, W) value of ``table`` (a power-of-two length) hashed from each pixel's coarse cell."""
+    H, W = c_along.shape
+    mask = table.shape[0] - 1
+    out = np.empty((H, W), np.float32)
+    for v in numba.prange(H):
+        for u in range(W):
+            h = _Fmix32(_Fmix32(_Cell(c_along[v, u], inv_along) + seed)
+                        ^ ((_Cell(c_u[v, u], inv_across) * 0x9E3779B1) & 0xFFFFFFFF)
+                        ^ ((_Cell(c_w[v, u], inv_across) * 0x85EBCA77) & 0xFFFFFFFF))
+            out[v, u] = table[h & mask]
+    return out
