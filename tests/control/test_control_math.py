@@ -81,13 +81,18 @@ def test_stiffness_in_probe_frame(robot, kin):
 def test_force_loop_pushes_harder_when_force_is_low(robot, kin):
     law = _Law(robot)
     q, X, J, M = kin
+    # Expected from the gains alone (not from the offset the law returns): one 1 ms tick of the
+    # integral moves the rest point by dt * k_i * (target - measured) / k = 1e-3 * 12 * 2 / 300 =
+    # 0.08 mm, and the beam force is the target plus k times the new offset (e_beam = 0 here).
     low = _Update(law, kin, force_mode=True, measured=3.0, offset=0.001)
-    assert low.force_offset_m > 0.001
+    assert low.force_offset_m == pytest.approx(0.00108, rel=1e-9)
     F_W = np.linalg.lstsq(J.T, low.tau, rcond=None)[0]
     f_P = X.rotation().matrix().T @ F_W[3:]
-    assert f_P[2] == pytest.approx(5.0 + 300.0 * low.force_offset_m, rel=1e-6)
+    assert f_P[2] == pytest.approx(5.0 + 300.0 * 0.00108, rel=1e-6)    # 5.324 N
     high = _Update(law, kin, force_mode=True, measured=7.0, offset=0.001)
-    assert high.force_offset_m < 0.001
+    assert high.force_offset_m == pytest.approx(0.00092, rel=1e-9)
+    F_W = np.linalg.lstsq(J.T, high.tau, rcond=None)[0]
+    assert (X.rotation().matrix().T @ F_W[3:])[2] == pytest.approx(5.0 + 300.0 * 0.00092, rel=1e-6)
     # Entering force mode is bumpless: the force command starts at the measured force.
     entry = _Update(law, kin, force_mode=True, measured=2.0, offset=0.0, was_force_mode=False)
     F_W = np.linalg.lstsq(J.T, entry.tau, rcond=None)[0]

@@ -26,6 +26,10 @@ def _Args(d, **over):
     return ["extract-arm"] + [str(x) for kv in args.items() for x in kv]
 
 
+def _Iou(a, b):
+    return np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1)
+
+
 def test_extract_arm_writes_masks_and_clouds(frame_files, bent_arm, capsys):
     assert main(_Args(frame_files)) == 0
     out = frame_files / "out"
@@ -34,7 +38,8 @@ def test_extract_arm_writes_masks_and_clouds(frame_files, bent_arm, capsys):
         assert mask.dtype == np.uint8 and mask.shape == bent_arm.depth_m.shape
         assert set(np.unique(mask)) <= {0, 255}
         truth = bent_arm.labels == label
-        assert (mask[truth] == 255).mean() > 0.85
+        # IoU, not recall: a mask over the whole image (or the other segment) must fail.
+        assert _Iou(mask == 255, truth) > 0.8, name
         p, n = ReadPly(out / f"{name}.ply")
         assert len(p) > 100 and np.allclose(np.linalg.norm(n, axis=1), 1, atol=1e-3)
         assert 0.8 < np.median(p[:, 2]) < 1.1 and (n[:, 2] < 0).mean() > 0.9  # faces the camera
@@ -65,13 +70,22 @@ def test_bad_input_is_one_line_exit_2(frame_files, bent_arm, capsys):
     assert "does not exist" in _Error(_Args(d, **{"--depth": d / "nope.png"}), capsys)
 
 
-def test_color_runs_the_detector_free_fallback(frame_files, capsys):
+def test_color_runs_the_detector_free_fallback(frame_files, bent_arm, capsys):
+    # The colour image carries nothing (black): the joints must come from the depth alone.
     d = frame_files
     cv2.imwrite(str(d / "color.png"), np.zeros((576, 640, 3), np.uint8))
     args = ["extract-arm", "--depth", str(d / "depth.png"), "--intrinsics",
             str(d / "intrinsics.json"), "--color", str(d / "color.png"), "--out", str(d / "o2")]
     assert main(args) == 0
-    assert (d / "o2" / "forearm.ply").is_file()
+    detected = json.loads(capsys.readouterr().out)["joints_px"]
+    # Against the renderer's true joints (about 5 px at the elbow, 12-14 px at the ends, where
+    # the medial axis stops short of the joint centre).
+    for name, tol_px in (("shoulder", 25.0), ("elbow", 12.0), ("wrist", 25.0)):
+        err = np.linalg.norm(np.array(detected[name]) - bent_arm.joints_px[name])
+        assert err < tol_px, (name, err)
+    for name, label in (("forearm", LABEL_FOREARM), ("upperarm", LABEL_UPPERARM)):
+        mask = cv2.imread(str(d / "o2" / f"{name}_mask.png"), cv2.IMREAD_UNCHANGED) == 255
+        assert _Iou(mask, bent_arm.labels == label) > 0.8, name
 
 
 def test_config_file_and_overrides(frame_files, capsys):

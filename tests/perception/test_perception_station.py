@@ -17,6 +17,11 @@ def _Ious(frame, mode, seed):
             MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half))
 
 
+def _Seed(subject, angle):
+    """The same noise seed in every process (``hash()`` of a str changes per process)."""
+    return 1000 * anatomy.SUBJECT_IDS.index(subject) + int(angle)
+
+
 def _Frame(tmp_path, subject, angle):
     from drake_us.perception.simulation import RenderVolunteer
     return RenderVolunteer(subject, angle, tmp_path / f"{subject}_{angle}")
@@ -35,7 +40,7 @@ def test_all_volunteers_at_three_angles(tmp_path):
     for subject in anatomy.SUBJECT_IDS:
         for angle in (120, 140, 160):
             frame = _Frame(tmp_path, subject, angle)
-            ious.append(_Ious(frame, "robust", hash((subject, angle)) % 1000))
+            ious.append(_Ious(frame, "robust", _Seed(subject, angle)))
     ious = np.array(ious)
     assert ious.mean(axis=0).min() >= 0.95
     assert ious.min() >= 0.90

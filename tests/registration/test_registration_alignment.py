@@ -5,7 +5,7 @@ from scipy.spatial import cKDTree
 from drake_us.registration.alignment import (AlignSegments, ApplyAlignment, RefineElbowAlongAxes,
                                              SegmentAlignment)
 from drake_us.registration.config import RegistrationConfig
-from drake_us.registration.evaluation import AtlasSource, MakeCase
+from drake_us.registration.evaluation import ArmModelOf, AtlasSource, MakeCase
 from drake_us.registration.register import PrepareSource, PrepareTarget
 
 
@@ -30,8 +30,23 @@ def test_same_subject_bent_arm_is_overlaid_by_the_initial_alignment(aligned):
     assert np.median(d) < 1.5e-3
 
 
+def _ElbowAlongAxis(alignments, jS, d, elbow_true):
+    """Per segment: signed distance (m) along its mapped axis from the true elbow to where its
+    map puts the source's elbow."""
+    out = {}
+    for seg in ("upperarm", "forearm"):
+        M = alignments[seg].M
+        a = M[:3, :3] @ d
+        out[seg] = float((M[:3, :3] @ jS["elbow"] + M[:3, 3] - elbow_true) @ a / np.linalg.norm(a))
+    return out
+
+
 def test_elbow_slide_is_recovered_from_the_surface(aligned):
+    """Segments slid 8 and 10 mm along their axes (a detected elbow a centimetre off) are put
+    back to within 5 mm of the volunteer's true elbow (the model's landmark, not the code's own
+    answer on the unslid input)."""
     config, pS, jS, pT, al = aligned
+    elbow_true = ArmModelOf("V1", 120.0).landmarks_A["elbow"]
     d = jS["wrist"] - jS["shoulder"]
     d /= np.linalg.norm(d)
     moved = {}
@@ -40,9 +55,9 @@ def test_elbow_slide_is_recovered_from_the_surface(aligned):
         a = M[:3, :3] @ d
         M[:3, 3] += shift * a / np.linalg.norm(a)
         moved[seg] = SegmentAlignment(seg, M, al[seg].scales, al[seg].F_S, al[seg].F_T)
-    tree = cKDTree(pT)
-    ref = RefineElbowAlongAxes(al, pS, jS, tree, config.alignment)
-    back = RefineElbowAlongAxes(moved, pS, jS, tree, config.alignment)
-    # The slid maps come back to where the unslid ones settle (the surface's best fit).
+    before = _ElbowAlongAxis(moved, jS, d, elbow_true)
+    assert min(abs(v) for v in before.values()) > 7e-3  # the slide is there to be undone
+    back = RefineElbowAlongAxes(moved, pS, jS, cKDTree(pT), config.alignment)
+    after = _ElbowAlongAxis(back, jS, d, elbow_true)
     for seg in ("upperarm", "forearm"):
-        assert np.linalg.norm(back[seg].M[:3, 3] - ref[seg].M[:3, 3]) < 3e-3
+        assert abs(after[seg]) < 5e-3, (seg, before[seg], after[seg])
