@@ -61,6 +61,13 @@ class OFAttention(nn.Module):
         self.encode = nn.Sequential(nn.Conv2d(channels, m, 3, padding=1, bias=False),
                                     nn.GroupNorm(_Groups(m, norm_groups), m), nn.ReLU(inplace=True))
         self.attend = nn.Conv2d(m + mask_channels, 1, 3, padding=1)
+        # Start by attending where the warped mask is (sigmoid 0.12 off it, 0.88 on it): with a
+        # random start the network learns to segment without the prior and never looks at it.
+        with torch.no_grad():
+            self.attend.weight[:, m:] = 0.0
+            self.attend.weight[:, m:, 1, 1] = 4.0 / mask_channels
+            self.attend.weight[:, :m] *= 0.1
+            self.attend.bias.fill_(-2.0)
 
     def forward(self, features: torch.Tensor, mask_map: torch.Tensor) -> torch.Tensor:
         a = self.attend(torch.cat([self.encode(features), mask_map], dim=1))
@@ -150,6 +157,15 @@ class OFUNet(UNet):
         self.mask_encoder = nn.ModuleList(
             nn.Sequential(nn.Conv2d(1 if i == 0 else mask_channels, mask_channels, 3, padding=1),
                           nn.ReLU(inplace=True)) for i in range(n))
+        # Each level starts as the (max-pooled) mask itself: a random single-channel conv + ReLU
+        # can start dead, and then no gradient ever reaches it.
+        with torch.no_grad():
+            for i, block in enumerate(self.mask_encoder):
+                conv = block[0]
+                conv.weight.zero_()
+                conv.bias.zero_()
+                for c in range(mask_channels):
+                    conv.weight[c, 0 if i == 0 else c, 1, 1] = 1.0
         # Level i's attention acts on the concatenated skip (2 f_i channels); the bottleneck's on f_{n-1}.
         self.attention = nn.ModuleList(
             OFAttention(self.features[i] * (1 if i == n - 1 else 2), attention_channels=attention_channels,
