@@ -286,6 +286,34 @@ class ArmModel:
         """Skin ellipse half-width a and half-height b (each like sigma), metres."""
         return self._EllipseAB(np.asarray(sigma, float))
 
+    # Public views of the tissue layout, for the rasteriser and label queries (rasterize.py).
+    def FatThickness(self, sigma):
+        """Subcutaneous fat thickness at sigma (like sigma), metres."""
+        return self._fat(np.asarray(sigma, float))
+
+    def BoneSections(self, sigma, a, b) -> dict:
+        """Bone cross-sections at sigma (skin half-axes a, b there): name -> (radius, centre u,
+        centre w, present?) arrays like sigma, metres."""
+        return self._Bones(sigma, a, b)
+
+    @property
+    def vessel_names(self) -> tuple:
+        """Names of the modelled vessels (keys of LABELS)."""
+        return tuple(self._vessels)
+
+    def VesselExtent(self, name: str) -> tuple[float, float, float]:
+        """(sigma_lo, sigma_hi, lumen radius) of vessel ``name``, metres."""
+        v = self._vessels[name]
+        return float(v.sigma_lo), float(v.sigma_hi), float(v.radius)
+
+    def VesselCentreUW(self, name: str, sigma):
+        """Centre (u, w) of vessel ``name`` in the cross-section at sigma (arrays like sigma)."""
+        return self._VesselUW(self._vessels[name], np.asarray(sigma, float))
+
+    def VesselSamples(self, name: str, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centreline samples (N, 3) in A every <= step_m along sigma and their radii (N,)."""
+        return self._VesselSamples(name, step_m)
+
     def _Bones(self, sigma, a, b) -> dict:
         """Bone cross-sections at sigma: name -> (radius, centre u, centre w, present?) arrays."""
         s, l_u, l_f = self.subject, self.l_u, self.l_f

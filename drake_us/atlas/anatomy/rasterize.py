@@ -5,6 +5,12 @@ depend on (x, y) only, so each tissue of an elliptic or circular cross-section i
 per (x, y) column. Columns are processed in slabs of x; only columns inside the limb are touched.
 Vessel lumens are decided by the exact 3D distance to densely sampled analytic centrelines (a
 KD-tree query on candidate voxels), so the rasterised lumen reproduces the analytic radius.
+
+One set of labelling rules serves the volume (``RasterizeArm``, per voxel centre) and point
+queries (``LabelPoints``, e.g. per ultrasound frame): the tissue ellipses and their paint order
+(``_TissueEllipses``), the vessel paint order and the vessel candidate margins
+(``_VesselMargins``; candidates only decide which points get the exact distance test, the
+label is ``distance < radius`` in both). Only the model's public tissue layout is used.
 """
 
 from __future__ import annotations
@@ -23,6 +29,35 @@ from drake_us.errors import DrakeUsError
 _VESSEL_PAINT_ORDER = ("brachial_vein", "ulnar_vein", "radial_vein", "ulnar_artery", "radial_artery",
                        "brachial_artery")
 _SLAB_COLUMNS = 60_000  # (x, y) columns per slab; bounds the temporary (columns, K) arrays
+# Cross-section slack of the vessel candidate rule beyond the lumen radius, m.
+_VESSEL_CANDIDATE_SLACK_M = 1.0e-3
+
+
+def _TissueEllipses(model, sg, a, b):
+    """The layered tissues at cross-sections sigma = sg (skin half-axes a, b), in paint order
+    (later ones win): (label value, half-axis along u, half-axis along w, centre u, centre w,
+    present?) arrays; a point at (u, w) is inside when |u - cu| < ea and
+    |w - cw| <= eb sqrt(1 - ((u - cu) / ea)^2), with w measured from the cross-section's centre
+    height b."""
+    ts = model.subject.skin_thickness
+    fat = model.FatThickness(sg)
+    zero = np.zeros(len(sg))
+    every = np.ones(len(sg), dtype=bool)
+    layers = [(LABELS["skin"], a, b, zero, zero, every),
+              (LABELS["fat"], a - ts, b - ts, zero, zero, every),
+              (LABELS["muscle"], a - ts - fat, b - ts - fat, zero, zero, every)]
+    for name, (r, cu, cw, valid) in model.BoneSections(sg, a, b).items():
+        layers.append((LABELS[name], r, r, cu, cw, valid))
+    return layers
+
+
+def _VesselMargins(radius: float, slack: float = 0.0) -> tuple[float, float]:
+    """(sigma margin, cross-section margin), m, of a vessel's candidates: points within the
+    sigma margin of the vessel's sigma range and within the cross-section margin of its centre
+    (in u and in w) get the exact distance test. ``slack``: the voxel size for the rasteriser,
+    whose candidate rows are whole voxels around the rounded centre height."""
+    return (max(2.0 * radius, radius + _VESSEL_CANDIDATE_SLACK_M) + slack,
+            radius + _VESSEL_CANDIDATE_SLACK_M + slack)
 
 
 def _Bounds(model, vs: float):
@@ -48,10 +83,7 @@ def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
     x_axis = (lo[0] + np.arange(shape[0])) * vs
     y_axis = (lo[1] + np.arange(shape[1])) * vs
     z_axis = (lo[2] + np.arange(shape[2])) * vs
-    s = model.subject
-    ts = s.skin_thickness
-
-    vessel_trees = model._VesselTrees(min(0.1e-3, 0.25 * vs))
+    vessel_trees = VesselTrees(model, min(0.1e-3, 0.25 * vs))
 
     rows_per_slab = max(1, _SLAB_COLUMNS // shape[1])
     K = shape[2]
@@ -80,23 +112,16 @@ def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
             half = eb * np.sqrt(q)
             PaintInterval(value, b + cw - half, b + cw + half, valid)
 
-        everywhere = np.ones(cols.size, dtype=bool)
-        zero = np.zeros(cols.size)
-        PaintEllipse(LABELS["skin"], a, b, zero, zero, everywhere)
-        PaintEllipse(LABELS["fat"], a - ts, b - ts, zero, zero, everywhere)
-        fat = model._fat(sg)
-        PaintEllipse(LABELS["muscle"], a - ts - fat, b - ts - fat, zero, zero, everywhere)
-        for name, (r, cu, cw, valid) in model._Bones(sg, a, b).items():
-            PaintEllipse(LABELS[name], r, r, cu, cw, valid)
+        for layer in _TissueEllipses(model, sg, a, b):
+            PaintEllipse(*layer)
 
         # Vessels: candidate voxels from tube coordinates, decided by exact 3D distance.
-        for name in _VESSEL_PAINT_ORDER:
-            tree, radius, vessel = vessel_trees[name]
-            margin = radius + 1.0e-3 + vs
-            near = (sg >= vessel.sigma_lo - margin) & (sg <= vessel.sigma_hi + margin)
+        for name, (tree, radius, sigma_lo, sigma_hi) in vessel_trees.items():
+            sigma_margin, margin = _VesselMargins(radius, vs)
+            near = (sg >= sigma_lo - sigma_margin) & (sg <= sigma_hi + sigma_margin)
             if not np.any(near):
                 continue
-            cu, cw = model._VesselUW(vessel, sg[near])
+            cu, cw = model.VesselCentreUW(name, sg[near])
             near_idx = np.flatnonzero(near)
             close = np.abs(uu[near] - cu) < margin
             near_idx, cw = near_idx[close], cw[close]
@@ -126,11 +151,13 @@ def RasterizeArm(model, voxel_size_m: float = 0.5e-3):
 
 
 def VesselTrees(model, step_m: float = 0.1e-3) -> dict:
-    """name -> (KD-tree of centreline samples, lumen radius m, vessel), in paint order."""
+    """name -> (KD-tree of centreline samples, lumen radius m, sigma_lo, sigma_hi), in paint
+    order."""
     trees = {}
     for name in _VESSEL_PAINT_ORDER:
-        p, r = model._VesselSamples(name, step_m=step_m)
-        trees[name] = (cKDTree(p), float(r[0]), model._vessels[name])
+        p, r = model.VesselSamples(name, step_m)
+        sigma_lo, sigma_hi, _ = model.VesselExtent(name)
+        trees[name] = (cKDTree(p), float(r[0]), sigma_lo, sigma_hi)
     return trees
 
 
@@ -151,9 +178,6 @@ def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
     sg, uu, a, b = sigma[idx], u[idx], a[idx], b[idx]
     w = p_A[idx, 2] - b
     sub = np.zeros(idx.size, dtype=np.uint8)
-    ts = model.subject.skin_thickness
-    fat = model._fat(sg)
-    zero = np.zeros(idx.size)
 
     def Paint(value, ea, eb, cu, cw, valid):
         m = valid & (np.abs(uu - cu) < ea)
@@ -161,14 +185,11 @@ def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
         m &= np.abs(w - cw) <= half
         sub[m] = value
 
-    every = np.ones(idx.size, dtype=bool)
-    Paint(LABELS["skin"], a, b, zero, zero, every)
-    Paint(LABELS["fat"], a - ts, b - ts, zero, zero, every)
-    Paint(LABELS["muscle"], a - ts - fat, b - ts - fat, zero, zero, every)
-    for name, (r, cu, cw, valid) in model._Bones(sg, a, b).items():
-        Paint(LABELS[name], r, r, cu, cw, valid)
-    for name, (tree, radius, vessel) in trees.items():
-        near = (sg >= vessel.sigma_lo - 2 * radius) & (sg <= vessel.sigma_hi + 2 * radius)
+    for layer in _TissueEllipses(model, sg, a, b):
+        Paint(*layer)
+    for name, (tree, radius, sigma_lo, sigma_hi) in trees.items():
+        sigma_margin, margin = _VesselMargins(radius)
+        near = (sg >= sigma_lo - sigma_margin) & (sg <= sigma_hi + sigma_margin)
         if not np.any(near):
             continue
         j = np.flatnonzero(near)
@@ -181,11 +202,10 @@ def LabelPoints(model, p_A: np.ndarray, trees: dict) -> np.ndarray:
         n_tab = int((hi - lo) / 1.0e-4) + 2
         if n_tab < j.size // 4:
             s_tab = np.linspace(lo, hi, n_tab)
-            cu_t, cw_t = model._VesselUW(vessel, s_tab)
+            cu_t, cw_t = model.VesselCentreUW(name, s_tab)
             cu, cw = np.interp(sj, s_tab, cu_t), np.interp(sj, s_tab, cw_t)
         else:
-            cu, cw = model._VesselUW(vessel, sj)
-        margin = radius + 1.0e-3
+            cu, cw = model.VesselCentreUW(name, sj)
         j = j[(np.abs(uu[j] - cu) < margin) & (np.abs(w[j] - cw) < margin)]
         if j.size == 0:
             continue

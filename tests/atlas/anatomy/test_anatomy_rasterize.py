@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from drake_us.atlas.anatomy import LABELS, ArmModel, RandomSubject
+from drake_us.atlas.anatomy import LABELS, ArmModel, GetSubject, RandomSubject
 from drake_us.errors import DrakeUsError
 
 
@@ -133,3 +133,21 @@ def test_rasterising_is_memory_lean():
         tracemalloc.stop()
     assert peak < labels.nbytes + 400e6
     assert peak < 2 * 2**30
+
+
+def test_point_labels_and_the_volume_follow_one_set_of_rules():
+    """LabelsAt (per ultrasound frame) gives every voxel centre the rasterised volume's label:
+    sampled voxels everywhere plus every vessel voxel, centres computed as the rasteriser does."""
+    model = ArmModel(GetSubject("V3"), 140.0)
+    vs = 1e-3
+    labels, affine_mm = model.Rasterize(voxel_size_m=vs)
+    lo = np.round(affine_mm[:3, 3] / (vs * 1e3)).astype(int)
+    rng = np.random.default_rng(0)
+    flat = rng.choice(labels.size, 300_000, replace=False)
+    ijk = np.concatenate([np.column_stack(np.unravel_index(flat, labels.shape)),
+                          np.argwhere(labels >= LABELS["brachial_artery"])])
+    p_A = (lo + ijk) * vs
+    got = model.LabelsAt(p_A)
+    want = labels[tuple(ijk.T)]
+    assert np.count_nonzero(want >= LABELS["brachial_artery"]) > 1000
+    assert np.array_equal(got, want), np.count_nonzero(got != want)
