@@ -1,24 +1,34 @@
-"""Benchmark of the motion stage: a full simulated scan over the placeholder arm.
+"""Benchmark of the motion stage: a full simulated scan of a volunteer along a registered path.
 
-    python benchmarks/control.py --out DIR [--scenario-name SimScan] [--target-force 5]
+    python benchmarks/control.py --out DIR [--id V3] [--elbow-deg 140] [--case volunteer|line]
+                                 [--no-ideal] [--target-force 5]
 
-Writes ``DIR/force_log.csv`` (t, phase, force_N, target_N; one row per control tick, force from
-Drake's contact results) and prints one JSON line: controller_update_ms (median of timed updates
-of the controller system on live scan states), toppra_ms (toppra on the full scan path),
-realtime_factor (simulated / wall time of the whole closed loop, approach to home),
-scan_phase_realtime_factor (the same over the in-contact scan phase alone), force_rms_N and force_max_err_N
-(scan phase), tangential_rms_mm, orientation_rms_deg, and station_in_contact_realtime_factor:
-the station alone (no controller, constant torque, no camera, as the scan loop builds it)
-stepping from a mid-scan state, the ceiling that the hydroelastic contact leaves for the closed
-loop. Timings on a shared machine are noisy.
+The case (default): volunteer V3 with the elbow bent to 140 deg lies on the table as its soft
+hydroelastic model; the station's camera renders it (Kinect-like depth noise, simulated keypoints:
+the true joints plus 2 px noise); the V1 atlas path (one third of the upper arm across the bent
+elbow to the wrist: curvature, a changing normal) is registered onto the extracted surface; the
+iiwa scans along the registered probe poses holding 5 N. The force the loop sees comes through
+the model of the iiwa's joint-torque estimate (``IiwaJointTorqueSensor``: 0.5 N RMS noise per
+tick, 5 ms delay, 0.3 N bias); the same scan with an ideal sensor (the contact result itself)
+runs beside it unless ``--no-ideal``. ``--case line`` is the old case: a straight 18 cm line on
+the uniform placeholder capsule.
+
+Writes ``DIR/force_log.csv`` (``t,phase,force_N,target_N,true_force_N``: one row per control
+tick, ``force_N`` what the controller saw, ``true_force_N`` Drake's contact result) and
+``DIR/force_log_ideal.csv``, and prints one JSON line: true_force_rms_N, true_force_max_err_N
+(scan phase, true contact force against the target: the acceptance figures), seen_force_rms_N
+(what the controller saw against the target), tangential_rms_mm, orientation_rms_deg, the same
+under ``ideal`` for the ideal sensor, controller_update_ms (median of timed updates on live scan
+states), toppra_ms, realtime_factor, scan_phase_realtime_factor and
+station_in_contact_realtime_factor (the station alone stepping from a mid-scan state: the ceiling
+the hydroelastic contact leaves the closed loop). Timings on a shared machine are noisy.
 """
-
-from __future__ import annotations
 
 import argparse
 import json
 import logging
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,12 +37,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog  # noqa: E402
+from drake_us.control.force_sensor import IiwaJointTorqueSensor  # noqa: E402
+from drake_us.control.safety import SafetyConfig  # noqa: E402
 from drake_us.paths import DEFAULT_SCENARIO_FILE  # noqa: E402
-from drake_us.planning.path import PlaceholderArmTopPath  # noqa: E402
 from drake_us.planning.command import Phase  # noqa: E402
+from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray  # noqa: E402
 from drake_us.planning.scan_plan import PlanScan, ScanConfig  # noqa: E402
 from drake_us.scenario import LoadScenario  # noqa: E402
-from drake_us.control.safety import SafetyConfig  # noqa: E402
 
 
 def _TimeControllerUpdate(scan, logs, num: int = 2000) -> float:
@@ -84,36 +95,72 @@ def _StationInContactRealtimeFactor(scenario, scan, logs, duration_s: float = 0.
     return duration_s / (time.perf_counter() - start)
 
 
+def _Figures(scenario, logs) -> dict:
+    m = MeasureScan(scenario, logs)
+    return {
+        "true_force_rms_N": round(m.true_force_rms_N, 4),
+        "true_force_max_err_N": round(m.true_force_max_err_N, 4),
+        "seen_force_rms_N": round(m.force_rms_N, 4),
+        "tangential_rms_mm": round(m.tangential_rms_m * 1e3, 4),
+        "orientation_rms_deg": round(m.orientation_rms_deg, 4),
+        "interventions": int(np.count_nonzero(np.diff(logs.status[0]) != 0)),
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path)
-    parser.add_argument("--scenario-file", default=str(DEFAULT_SCENARIO_FILE))
-    parser.add_argument("--scenario-name", default="SimScan")
+    parser.add_argument("--case", choices=("volunteer", "line"), default="volunteer")
+    parser.add_argument("--id", default="V3", help="volunteer V1..V6 (default V3)")
+    parser.add_argument("--elbow-deg", type=float, default=140.0)
+    parser.add_argument("--no-ideal", action="store_true", help="skip the ideal-sensor run")
     parser.add_argument("--target-force", type=float, default=5.0)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
-    safety = SafetyConfig()
-    path = PlaceholderArmTopPath(scenario.patient.X_WA.GetDeterministicValue())
-    plan = PlanScan(scenario, path, ScanConfig(target_force_N=args.target_force),
+    args.out.mkdir(parents=True, exist_ok=True)
+    scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name="SimScan")
+    # The supervisor watches the rate of the force low-passed by 20 ms: the raw tick-to-tick rate
+    # of a 0.5 N-noise estimate would trip its look-ahead (used for both runs alike).
+    safety = SafetyConfig(force_filter_s=0.02)
+    figures = {"case": args.case}
+    if args.case == "volunteer":
+        from drake_us.volunteer_scan import RegisterVolunteer, WidenWorkspaceToPath
+
+        work = Path(tempfile.mkdtemp(prefix="drake_us_control_"))
+        case = RegisterVolunteer(args.id, args.elbow_deg, work / "patient")
+        if not case.converged:
+            print(json.dumps({"case": args.case, "error": f"registration: {case.message}"}))
+            return 1
+        scenario.patient.model = str(case.patient_sdf)
+        safety = WidenWorkspaceToPath(safety, case.path_B)
+        poses = PosesFromArray(case.poses_B)
+        length = float(np.sum(np.linalg.norm(np.diff(case.path_B, axis=0), axis=1)))
+        figures.update(volunteer=args.id, elbow_deg=args.elbow_deg,
+                       path_length_mm=round(length * 1e3, 1))
+    else:
+        poses = PlaceholderArmTopPath(scenario.patient.X_WA.GetDeterministicValue())
+    plan = PlanScan(scenario, poses, ScanConfig(target_force_N=args.target_force),
                     force_limit_N=safety.force_limit_N)
-    logs, scan = SimulateScan(scenario, plan, safety=safety)
+    logs, scan = SimulateScan(scenario, plan, safety=safety, force_sensor=IiwaJointTorqueSensor())
     WriteForceLog(logs, args.out / "force_log.csv")
-    metrics = MeasureScan(scenario, logs)
-    print(json.dumps({
+    figures["sensor"] = "iiwa joint-torque model: 0.5 N RMS, 5 ms, 0.3 N bias"
+    figures.update(_Figures(scenario, logs))
+    if not args.no_ideal:
+        ideal_logs, _ = SimulateScan(scenario, plan, safety=safety)
+        WriteForceLog(ideal_logs, args.out / "force_log_ideal.csv")
+        figures["ideal"] = _Figures(scenario, ideal_logs)
+    figures.update({
         "controller_update_ms": round(_TimeControllerUpdate(scan, logs), 4),
         "toppra_ms": round(plan.toppra_s * 1e3, 2),
         "realtime_factor": round(logs.sim_s / logs.wall_s, 3),
         "scan_phase_realtime_factor": round(logs.PhaseRealtimeFactor(Phase.SCAN), 3),
-        "force_rms_N": round(metrics.force_rms_N, 4),
-        "force_max_err_N": round(metrics.force_max_err_N, 4),
-        "tangential_rms_mm": round(metrics.tangential_rms_m * 1e3, 4),
-        "orientation_rms_deg": round(metrics.orientation_rms_deg, 4),
         "station_in_contact_realtime_factor": round(
             _StationInContactRealtimeFactor(scenario, scan, logs), 3),
+        "scan_s": round(plan.scan.duration, 2),
         "sim_s": round(logs.sim_s, 2),
         "wall_s": round(logs.wall_s, 2),
-    }))
+    })
+    print(json.dumps(figures))
     return 0
 
 

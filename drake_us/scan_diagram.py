@@ -15,8 +15,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from drake_us.control.controller_system import HybridImpedanceController
+from drake_us.control.force_sensor import AddForceSensorModel, ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig, ValidateImpedanceConfig
-from drake_us.control.robot_model import MakeRobotModel
+from drake_us.control.robot_model import MakeRobotModel, RobotModel
 from drake_us.control.safety import SafetyConfig
 from drake_us.control.supervisor_system import SafetySupervisor
 from drake_us.errors import DrakeUsError
@@ -37,15 +38,21 @@ class ScanDiagram:
     # One row per control tick: the fields of TICK_LOG_FIELDS side by side (one logger for all,
     # through a C++ Multiplexer: five loggers cost five publish events per millisecond).
     tick_log: VectorLogSink
+    # The iiwa + probe model the controller computes with (for kinematics on the logs).
+    robot: RobotModel = None
+    # The force sensor model's noise source (None with an ideal sensor), for its seed.
+    force_noise: object = None
+    force_sensor: ForceSensorConfig = None
 
 
 # Name, width and meaning of the tick log's fields, in order.
 TICK_LOG_FIELDS = (
     ("command", 27),   # trajectory-source command (drake_us.planning.command)
     ("state", 14),     # iiwa.state_estimated
-    ("force", 1),      # beam-axis contact force from probe.wrench, N
+    ("force", 1),      # beam-axis force the controller saw (through the sensor model), N
     ("status", 4),     # supervisor status
     ("torque", 7),     # torque sent to the robot, N m
+    ("true_wrench", 6),  # the station's probe.wrench itself, [tau; f] in W
 )
 
 
@@ -61,7 +68,8 @@ def TickLogSlices() -> dict:
 def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | None = None,
                     safety: SafetyConfig | None = None, meshcat=None, lcm=None,
                     station: Diagram | None = None, add_gravity: bool | None = None,
-                    with_camera: bool = False) -> ScanDiagram:
+                    with_camera: bool = False,
+                    force_sensor: ForceSensorConfig | None = None) -> ScanDiagram:
     """Builds the closed loop for ``plan`` on the station of ``scenario`` (sim or hardware).
 
     The scenario must drive the iiwa in torque mode (``SimScan`` / ``HardwareScan``). ``station``
@@ -72,6 +80,11 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     control mode, so ``add_gravity`` must then be False or left out. The simulated station is built
     without its RGB-D camera unless ``with_camera``: nothing in the scan loop reads it, and its
     renderer would cost the 1 kHz loop about 8 % (see ``MakeScanStation``).
+
+    ``force_sensor`` (enabled) puts the model of the iiwa's joint-torque force estimate
+    (``drake_us.control.force_sensor``) between ``probe.wrench`` and everything in the loop that
+    reads it; the tick log keeps the station's wrench as ``true_wrench``. Simulation only: on
+    hardware ``probe.wrench`` already is that estimate.
     """
     impedance = impedance or ImpedanceConfig(target_force_N=plan.config.target_force_N)
     safety = safety or SafetyConfig()
@@ -102,7 +115,14 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     # Keep the plant alive as long as the systems that reference it.
     controller._drake_us_robot = robot
     supervisor._drake_us_robot = robot
-    wrench = station.GetOutputPort("probe.wrench")
+    true_wrench = station.GetOutputPort("probe.wrench")
+    wrench, noise = true_wrench, None
+    if force_sensor is not None and force_sensor.enabled:
+        if scenario.hardware:
+            raise DrakeUsError("a force sensor model is for simulation; on hardware probe.wrench "
+                               "is the robot's own joint-torque estimate")
+        wrench, noise = AddForceSensorModel(builder, true_wrench, force_sensor,
+                                            period_s=impedance.period_s)
     state = station.GetOutputPort("iiwa.state_estimated")
     builder.Connect(wrench, source.GetInputPort("probe_wrench"))
     builder.Connect(source.GetOutputPort("command"), controller.GetInputPort("command"))
@@ -130,11 +150,12 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     sources = dict(command=source.GetOutputPort("command"), state=state,
                    force=controller.GetOutputPort("measured_force"),
                    status=supervisor.GetOutputPort("status"),
-                   torque=supervisor.GetOutputPort("iiwa_torque"))
+                   torque=supervisor.GetOutputPort("iiwa_torque"), true_wrench=true_wrench)
     for i, (name, _) in enumerate(TICK_LOG_FIELDS):
         builder.Connect(sources[name], mux.get_input_port(i))
     tick_log = LogVectorOutput(mux.get_output_port(), builder, impedance.period_s)
     diagram = builder.Build()
     diagram.set_name("ScanDiagram")
     return ScanDiagram(diagram=diagram, station=station, source=source, controller=controller,
-                       supervisor=supervisor, tick_log=tick_log)
+                       supervisor=supervisor, tick_log=tick_log, robot=robot, force_noise=noise,
+                       force_sensor=force_sensor)

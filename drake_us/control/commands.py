@@ -63,6 +63,7 @@ def _RunScan(args: argparse.Namespace) -> int:
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
     from drake_us.control.config import LoadScanRunConfig
     from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
+    from drake_us.control.force_sensor import ValidateForceSensorConfig
     from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
     from drake_us.control.safety import ValidateSafetyConfig
     from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray
@@ -77,6 +78,7 @@ def _RunScan(args: argparse.Namespace) -> int:
     run.impedance.target_force_N = run.scan.target_force_N
     ValidateSafetyConfig(run.safety)
     ValidateImpedanceConfig(run.impedance, force_limit_N=run.safety.force_limit_N)
+    ValidateForceSensorConfig(run.force_sensor)
 
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
     if scenario.hardware:
@@ -87,12 +89,15 @@ def _RunScan(args: argparse.Namespace) -> int:
     else:
         poses = PlaceholderArmTopPath(scenario.patient.X_WA.GetDeterministicValue())
     plan = PlanScan(scenario, poses, run.scan, force_limit_N=run.safety.force_limit_N)
-    logs, _ = SimulateScan(scenario, plan, impedance=run.impedance, safety=run.safety)
+    logs, _ = SimulateScan(scenario, plan, impedance=run.impedance, safety=run.safety,
+                           force_sensor=run.force_sensor)
     metrics = MeasureScan(scenario, logs)
     summary = {
         "sim_s": round(logs.sim_s, 3), "wall_s": round(logs.wall_s, 2),
         "scan_s": round(plan.scan.duration, 2), "force_rms_N": round(metrics.force_rms_N, 4),
         "force_max_err_N": round(metrics.force_max_err_N, 4),
+        "true_force_rms_N": round(metrics.true_force_rms_N, 4),
+        "true_force_max_err_N": round(metrics.true_force_max_err_N, 4),
         "tangential_rms_mm": round(metrics.tangential_rms_m * 1e3, 4),
         "orientation_rms_deg": round(metrics.orientation_rms_deg, 4),
         "interventions": int(np.count_nonzero(np.diff(logs.status[0]) != 0)),

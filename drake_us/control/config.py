@@ -10,6 +10,8 @@ of the dataclasses named here. Example (any subset)::
       compliant_stiffness_N_m: 250.0
     safety:                  # SafetyConfig, drake_us/control/safety.py
       force_limit_N: 12.0
+    force_sensor:            # ForceSensorConfig, drake_us/control/force_sensor.py
+      enabled: true          # the iiwa joint-torque estimate's noise, delay and bias
 
 The force target is ``scan.target_force_N`` (or ``--target-force``): the controller's
 ``impedance.target_force_N`` is set from it, so the plan and the controller cannot disagree.
@@ -20,6 +22,7 @@ The force target is ``scan.target_force_N`` (or ``--target-force``): the control
 import dataclasses
 from pathlib import Path
 
+from drake_us.control.force_sensor import ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig
 from drake_us.control.safety import SafetyConfig
 from drake_us.planning.scan_plan import ScanConfig
@@ -36,6 +39,8 @@ class ScanRunConfig:
     impedance: ImpedanceConfig = dataclasses.field(default_factory=ImpedanceConfig)
     # Limits the safety supervisor enforces.
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)
+    # Simulation: what the loop's force signal is (default: the ideal contact result).
+    force_sensor: ForceSensorConfig = dataclasses.field(default_factory=ForceSensorConfig)
 
 
 def LoadScanRunConfig(path: "str | Path | None" = None) -> ScanRunConfig:

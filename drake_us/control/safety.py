@@ -65,6 +65,11 @@ class SafetyConfig:
     force_lookahead_s: float = 0.02
     # Time constant of the force-rate filter, s.
     force_rate_filter_s: float = 0.005
+    # Time constant of a low-pass on the force before its rate is taken, s (0: none). With a
+    # noisy force estimate (the real iiwa's joint-torque estimate, ~0.5 N per tick) the raw
+    # tick-to-tick rate is hundreds of N/s of noise; the limit itself is always checked on the
+    # unfiltered force.
+    force_filter_s: float = 0.0
     # Largest allowed probe-tip speed, m/s.
     speed_limit_m_s: float = 0.12
     # Workspace box of the probe tip in W (around the patient and above the table), m.
@@ -100,6 +105,8 @@ def ValidateSafetyConfig(config: SafetyConfig) -> None:
         value = getattr(config, name)
         if not (np.isfinite(value) and value > 0):
             raise DrakeUsError(f"safety setting {name} must be a positive number")
+    if not (np.isfinite(config.force_filter_s) and config.force_filter_s >= 0):
+        raise DrakeUsError("safety setting force_filter_s must be a number >= 0")
 
 
 def CheckLimits(config: SafetyConfig, *, t: float, force_N: float, p_WP: np.ndarray,

@@ -28,7 +28,8 @@ _TAU = slice(0, 7)
 _Q_LATCH = slice(7, 14)
 _DQ_RETRACT = slice(14, 21)
 _FORCE_RATE = 21
-_MEMORY_SIZE = 22
+_FORCE_FILTERED = 22   # the force low-passed by force_filter_s, whose rate is watched, N
+_MEMORY_SIZE = 23
 
 
 class SafetySupervisor(LeafSystem):
@@ -119,9 +120,16 @@ class SafetySupervisor(LeafSystem):
         estop = self._estop_port.HasValue(context) and self._estop_port.Eval(context)[0] > 0.5
         mode = Mode(int(status[_MODE]))
         if t > 0.0:
+            # The rate is that of the force low-passed by force_filter_s (0: the force itself);
+            # a noisy estimate (the real iiwa's) differentiated raw would trip the look-ahead.
+            beta = c.period_s / (c.force_filter_s + c.period_s)
+            filtered = x[_FORCE_FILTERED] + beta * (force - x[_FORCE_FILTERED])
             alpha = min(c.period_s / c.force_rate_filter_s, 1.0)
-            rate = (force - status[_FORCE]) / c.period_s
+            rate = (filtered - x[_FORCE_FILTERED]) / c.period_s
             x[_FORCE_RATE] += alpha * (rate - x[_FORCE_RATE])
+            x[_FORCE_FILTERED] = filtered
+        else:
+            x[_FORCE_FILTERED] = force
         reason = CheckLimits(
             c, t=t, force_N=force, force_rate_N_s=x[_FORCE_RATE], p_WP=X_WP[:, 3],
             speed_m_s=math.sqrt(_SquaredNorm(J[3:] @ v)), q=q, q_lower=self._robot.position_lower,

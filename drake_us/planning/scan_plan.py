@@ -45,6 +45,9 @@ class ScanConfig:
     settle_band_N: float = 0.3
     settle_time_s: float = 0.3
     max_press_s: float = 5.0
+    # Contact and settling are decided on the force low-passed with this time constant, s (the
+    # real iiwa's force estimate is noisy: ~0.5 N per tick would leave a 0.3 N band at once).
+    force_filter_s: float = 0.02
     # Lift-off distance along the beam after the scan, m, and its duration, s.
     liftoff_distance_m: float = 0.05
     liftoff_duration_s: float = 2.0

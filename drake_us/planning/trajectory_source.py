@@ -25,7 +25,8 @@ _OFF_A = slice(7, 9)
 _ABORTED = 9       # 1 if the descend found no contact (lift off and go home without scanning)
 _CONTACT_T = 10    # time of first contact in the descend, s (-1: none yet)
 _SETTLED_T = 11    # since when the force has been within the settling band, s
-_SIZE = 12
+_FORCE_F = 12      # the pressing force low-passed by force_filter_s (descend phase), N
+_SIZE = 13
 # The translational part of the command's twist.
 _V_WPD_LINEAR = slice(cmd.V_WPD.start + 3, cmd.V_WPD.stop)
 
@@ -201,6 +202,15 @@ class ScanTrajectorySource(LeafSystem):
         output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_PHASE])
 
     # --- phase transitions and the correction blend ------------------------------------
+    def _FilteredForce(self, context, x) -> float:
+        """The pressing force low-passed by the plan's force_filter_s (updates x): contact and
+        settling are decided on it, so a noisy estimate neither fakes a contact nor keeps the
+        force from ever staying inside the settling band."""
+        force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
+        beta = self._period / (self._config.force_filter_s + self._period)
+        x[_FORCE_F] += beta * (force - x[_FORCE_F])
+        return float(x[_FORCE_F])
+
     def _Update(self, context, discrete_state):
         plan, c = self._plan, self._config
         t = context.get_time()
@@ -211,7 +221,7 @@ class ScanTrajectorySource(LeafSystem):
         if phase == Phase.APPROACH and tau >= plan.approach.duration:
             new_phase = Phase.DESCEND
         elif phase == Phase.DESCEND and x[_CONTACT_T] >= 0.0:
-            force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
+            force = self._FilteredForce(context, x)
             if abs(force - c.target_force_N) > c.settle_band_N:
                 x[_SETTLED_T] = t
             if t - x[_SETTLED_T] >= c.settle_time_s:
@@ -223,7 +233,7 @@ class ScanTrajectorySource(LeafSystem):
                 _log.warning("t=%.3f s: contact force did not settle at the target within %.1f s;"
                              " lifting off", t, c.max_press_s)
         elif phase == Phase.DESCEND:
-            force = ContactForceFromWrench(self._wrench_port.Eval(context), self._R_hover)
+            force = self._FilteredForce(context, x)
             depth = min(c.descend_speed_m_s * tau, c.max_descend_m)
             if force >= c.contact_force_N:
                 x[_CONTACT_T] = t
