@@ -1,7 +1,12 @@
 """Perception figures: extraction time per 640 x 576 frame, and (``--station``) the mask IoU table
-over the volunteers at 120/140/160 deg in the simulated station, for both modes, with the depth
-noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg off vertical. Prints one
-JSON line. Timings are medians over repeats; on a shared machine they are noisy.
+over the volunteers at 120/140/160 deg in the simulated station (Drake's VTK renderer), for both
+modes, with the depth noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg
+off vertical. In each row the joints are detected from that depth image (``detected_*``: the
+medial-axis detector, with its error against the true joints in pixels); the same extraction fed
+the renderer's true joints stands beside it (``truejoints_*``, the old figures). The IoU is
+against the renderer's label image (the upper arm on the elbow's half of the image). A failed
+detection or extraction counts as IoU 0. Prints one JSON line. Timings are medians over repeats;
+on a shared machine they are noisy.
 
     .venv/bin/python benchmarks/perception.py --station --tilt-deg 30
 """
@@ -62,28 +67,34 @@ def _Station(tilt_deg: float = 0.0) -> dict:
                                      frame.joints_px["shoulder"])
                 depth = DepthNoiseModel().Apply(frame.depth_m, np.random.default_rng(angle))
                 row = {"subject": subject, "elbow_deg": angle}
-                for mode in ("robust", "paper"):
-                    for noisy, d in (("noisy", depth), ("ideal", frame.depth_m)):
-                        r = ExtractArm(d, frame.intrinsics, frame.joints_px,
-                                       ArmExtractionConfig(mode=mode))
-                        row[f"{mode}_{noisy}_forearm"] = round(
-                            MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
-                        row[f"{mode}_{noisy}_upperarm_half"] = round(
-                            MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
-                # The detector-free fallback's joints instead of the true ones (robust, noisy).
-                try:
-                    kp = MedialAxisKeypoints(frame.intrinsics).Detect(depth).Require()
-                    r = ExtractArm(depth, frame.intrinsics, kp)
-                    row["medialaxis_elbow_error_px"] = round(
-                        float(np.linalg.norm(kp["elbow"] - frame.joints_px["elbow"])), 1)
-                    row["medialaxis_robust_noisy_forearm"] = round(
-                        MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
-                    row["medialaxis_robust_noisy_upperarm_half"] = round(
-                        MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
-                except DrakeUsError:
-                    row["medialaxis_elbow_error_px"] = float("nan")
-                    row["medialaxis_robust_noisy_forearm"] = 0.0
-                    row["medialaxis_robust_noisy_upperarm_half"] = 0.0
+                for noisy, d in (("noisy", depth), ("ideal", frame.depth_m)):
+                    # Joints detected from this depth image (the medial-axis detector: no truth
+                    # used), and the renderer's true joints beside them (the old rows).
+                    try:
+                        detected = MedialAxisKeypoints(frame.intrinsics).Detect(d).Require()
+                    except DrakeUsError:
+                        detected = None
+                    for name in ("shoulder", "elbow", "wrist"):
+                        row[f"detected_{noisy}_{name}_error_px"] = (float("nan") if detected is None
+                            else round(float(np.linalg.norm(detected[name]
+                                                            - frame.joints_px[name])), 1))
+                    for joints_kind, joints in (("detected", detected), ("truejoints",
+                                                                         frame.joints_px)):
+                        for mode in ("robust", "paper"):
+                            key = f"{joints_kind}_{mode}_{noisy}"
+                            if joints is None:
+                                row[f"{key}_forearm"] = row[f"{key}_upperarm_half"] = 0.0
+                                continue
+                            try:
+                                r = ExtractArm(d, frame.intrinsics, joints,
+                                               ArmExtractionConfig(mode=mode))
+                            except DrakeUsError:
+                                row[f"{key}_forearm"] = row[f"{key}_upperarm_half"] = 0.0
+                                continue
+                            row[f"{key}_forearm"] = round(
+                                MaskIoU(r.forearm_mask, frame.forearm_truth), 4)
+                            row[f"{key}_upperarm_half"] = round(
+                                MaskIoU(r.upperarm_mask & half, frame.upperarm_truth & half), 4)
                 rows.append(row)
     keys = [k for k in rows[0] if k not in ("subject", "elbow_deg")]
     summary = {k: {"mean": round(float(np.nanmean([r[k] for r in rows])), 4),

@@ -11,17 +11,39 @@ trajectory) it prints, per case, the cross-track error (mean / max, mm) and wall
 * ``cpd``: non-rigid CPD (pycpd's DeformableRegistration, Myronenko & Song 2010) replacing our
   non-rigid step after the same initial alignment; pycpd is a benchmark-only package.
 
-The last line is one JSON object with every figure. Timings are wall clock on a shared machine.
+Two kinds of target (``--target``):
 
-    .venv/bin/python benchmarks/registration.py [--subjects V1,V2] [--angles 140] [--no-cpd]
+* ``camera`` (default): the volunteer's soft model in the simulated station, rendered by the
+  station's RGB-D camera (Drake's VTK renderer: occlusion, perspective, the camera frame; the
+  Kinect-like depth noise model), joints detected from the depth image (the medial-axis detector,
+  no truth), the arm surface extracted per segment, everything in the robot base B
+  (``drake_us.volunteer_scan.RegisterVolunteer``). Truth (``ours_*``): the skin straight above
+  the centrelines, both taken from the atlas pipeline run on the volunteer's rasterised label
+  volume (marching cubes, centreline extraction: ``PipelineTrajectory(...)["above"]``), which
+  shares no code with the source path's generator. Beside it: the anatomy model's
+  ``SkinTrajectory`` (the source path's own generator, the old truth; ``model_*``) and the
+  pipeline's own ``trajectory.csv`` (3D-nearest skin point, the paper's rule, which puts a
+  vessel on the arm's flank on the flank; ``pipeline_nearest_*``).
+* ``synthetic``: the old case (``drake_us.registration.evaluation.MakeCase``): the camera-facing
+  half of the model's skin (normal z > 0, no occlusion or perspective), 20 000 points, 1 mm noise,
+  joints off by 1 cm, in the arm frame; truth = ``SkinTrajectory``.
+
+A case passes when the registration converged and its cross-track error is <= 2 mm mean and
+<= 5 mm max (against the pipeline truth for camera targets). The last line is one JSON object
+with every figure. Timings are wall clock on a shared machine.
+
+    .venv/bin/python benchmarks/registration.py [--target camera|synthetic] [--subjects V1,V2]
+                                                [--angles 140] [--no-cpd]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import json
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,6 +53,7 @@ from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
 from drake_us.registration.probe_poses import SnapToSurface
 from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
+from drake_us.volunteer_scan import PipelineTrajectory, RegisterVolunteer
 
 SUBJECTS = ("V1", "V2", "V3", "V4", "V5", "V6")
 
@@ -78,6 +101,7 @@ def main() -> None:
     ap.add_argument("--subjects", default=",".join(SUBJECTS))
     ap.add_argument("--angles", default="120,140,160")
     ap.add_argument("--no-cpd", action="store_true")
+    ap.add_argument("--target", choices=("camera", "synthetic"), default="camera")
     args = ap.parse_args()
     if not args.no_cpd:
         try:
@@ -90,16 +114,37 @@ def main() -> None:
     rows = []
     print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'init':>11} | {'rigid':>11} | "
           f"{'cpd':>11} {'s':>5} | nodes conv")
+    work = Path(tempfile.mkdtemp(prefix="drake_us_registration_"))
     for s in args.subjects.split(","):
         for a in (float(x) for x in args.angles.split(",")):
-            case = MakeCase(s, a, seed=10 * SUBJECTS.index(s) + int(a))
-            t0 = time.perf_counter()
-            r = RegisterArm(source, case.target, path, config)
-            t_ours = time.perf_counter() - t0
-            e = CrossTrack(r.path_T, case.truth) * 1e3
-            e_init = CrossTrack(r.initial_path_T, case.truth) * 1e3
-            e_rigid = CrossTrack(RigidOnly(source, case.target, path, config), case.truth) * 1e3
-            row = dict(case=f"{s}@{a:.0f}", target_points=len(case.target.points),
+            seed = 10 * SUBJECTS.index(s) + int(a)
+            row = dict(case=f"{s}@{a:.0f}", target=args.target)
+            if args.target == "camera":
+                vol = RegisterVolunteer(s, a, work / f"{s}_{a:.0f}", keypoints="medial-axis",
+                                        seed=seed, config=config)
+                target, r, t_ours = vol.target, vol.result, vol.registration_s
+                pipeline = PipelineTrajectory(s, a, work / f"{s}_{a:.0f}_atlas")
+                truth = pipeline["above"]
+                model_truth = vol.truth_B
+                e_near = CrossTrack(r.path_T, pipeline["nearest"]) * 1e3
+                row.update(pipeline_nearest_mean_mm=e_near.mean(),
+                           pipeline_nearest_max_mm=e_near.max())
+                row["joint_error_px"] = {n: round(float(np.linalg.norm(
+                    vol.joints_px[n] - vol.true_joints_px[n])), 1) for n in vol.joints_px}
+                row["joint_error_mm"] = {n: round(float(np.linalg.norm(
+                    target.joints[n] - vol.true_joints_B[n])) * 1e3, 1) for n in vol.joints_px}
+                e_model = CrossTrack(r.path_T, model_truth) * 1e3
+                row.update(model_mean_mm=e_model.mean(), model_max_mm=e_model.max())
+            else:
+                case = MakeCase(s, a, seed=seed)
+                target, truth = case.target, case.truth
+                t0 = time.perf_counter()
+                r = RegisterArm(source, target, path, config)
+                t_ours = time.perf_counter() - t0
+            e = CrossTrack(r.path_T, truth) * 1e3
+            e_init = CrossTrack(r.initial_path_T, truth) * 1e3
+            e_rigid = CrossTrack(RigidOnly(source, target, path, config), truth) * 1e3
+            row.update(target_points=len(target.points),
                        ours_mean_mm=e.mean(), ours_max_mm=e.max(), ours_s=t_ours,
                        init_mean_mm=e_init.mean(), init_max_mm=e_init.max(),
                        rigid_mean_mm=e_rigid.mean(), rigid_max_mm=e_rigid.max(),
@@ -107,7 +152,7 @@ def main() -> None:
                        iterations=int(r.nonrigid.iterations))
             if not args.no_cpd:
                 t0 = time.perf_counter()
-                e_cpd = CrossTrack(Cpd(source, case.target, path, config), case.truth) * 1e3
+                e_cpd = CrossTrack(Cpd(source, target, path, config), truth) * 1e3
                 row.update(cpd_mean_mm=e_cpd.mean(), cpd_max_mm=e_cpd.max(),
                            cpd_s=time.perf_counter() - t0)
             rows.append(row)
@@ -117,14 +162,17 @@ def main() -> None:
                   f"{e_init.mean():5.2f}/{e_init.max():5.2f} | "
                   f"{e_rigid.mean():5.2f}/{e_rigid.max():5.2f} | {cpd} | "
                   f"{row['nodes']:5d} {row['converged']}", flush=True)
-    ok = [r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0 for r in rows]
+    ok = [r["converged"] and r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0 for r in rows]
     summary = dict(
-        benchmark="registration", cases=len(rows), cases_passing=int(sum(ok)),
+        benchmark="registration", target=args.target, cases=len(rows),
+        cases_passing=int(sum(ok)), cases_converged=int(sum(r["converged"] for r in rows)),
         worst_mean_mm=max(r["ours_mean_mm"] for r in rows),
         worst_max_mm=max(r["ours_max_mm"] for r in rows),
         median_wall_s=float(np.median([r["ours_s"] for r in rows])),
         max_wall_s=max(r["ours_s"] for r in rows),
         rows=[{k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
+    if args.target == "camera":
+        summary["worst_model_truth_mean_mm"] = max(r["model_mean_mm"] for r in rows)
     print(json.dumps(summary))
 
 

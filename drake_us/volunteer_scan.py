@@ -13,8 +13,9 @@ the end-to-end example and the control and registration benchmarks run.
 
 The truth it reports beside the result: the volunteer's true joints, its skin trajectory from
 the anatomy model (``SkinTrajectory``, the generator of the atlas's own path) and, when asked,
-the atlas pipeline's ``trajectory.csv`` of the volunteer's rasterised label volume (marching
-cubes + centreline extraction: a truth that shares no code with the source's path).
+the atlas pipeline's trajectory of the volunteer's rasterised label volume (marching cubes +
+centreline extraction: geometry that shares no code with the source's path; see
+``PipelineTrajectory``).
 """
 
 import dataclasses
@@ -113,9 +114,20 @@ def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
 
 
 def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *,
-                       voxel_m: float = 0.5e-3) -> np.ndarray:
-    """(M, 3) the atlas pipeline's trajectory of the volunteer in B, shoulder -> wrist: the label
-    volume rasterised at ``voxel_m``, skin and centrelines extracted, nearest skin points."""
+                       voxel_m: float = 0.5e-3) -> dict:
+    """The volunteer's trajectory from the atlas pipeline, in B, shoulder -> wrist: its label
+    volume rasterised at ``voxel_m``, skin (marching cubes, smoothing, MLS) and centrelines
+    extracted (``BuildAtlasFromLabels``). Returns ``{"above": (M, 3), "nearest": (M, 3)}``:
+
+    * ``above``: for each pipeline centreline point, the camera-facing pipeline skin point
+      straight above it (nearest in the table plane): the path rule of the atlas source, applied
+      to geometry that none of the source's code produced;
+    * ``nearest``: the pipeline's own ``trajectory.csv`` rows (the 3D-nearest skin point of each
+      centreline point, the paper's rule), which for a vessel running along the arm's side lies
+      on the flank rather than on top.
+    """
+    from scipy.spatial import cKDTree
+
     from drake_us.atlas.anatomy import LABELS, ArmModel, GetSubject
     from drake_us.atlas.pipeline import AtlasPipelineConfig, BuildAtlasFromLabels
     from drake_us.paths import DEFAULT_SCENARIO_FILE
@@ -125,13 +137,20 @@ def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *
     labels, affine_mm = model.Rasterize(voxel_size_m=voxel_m)
     atlas = BuildAtlasFromLabels(labels, affine_mm, dict(LABELS), model.landmarks_A,
                                  Path(work_dir), config=AtlasPipelineConfig())
-    vessel = atlas.trajectory_vessel
-    # Rows: radial wrist -> elbow, then brachial elbow -> shoulder; reverse to shoulder -> wrist.
-    traj_A = np.concatenate([atlas.trajectory[vessel == "radial", :3],
-                             atlas.trajectory[vessel == "brachial", :3]])[::-1]
     X_WA = LoadScenario(filename=DEFAULT_SCENARIO_FILE,
                         scenario_name="SimScan").patient.X_WA.GetDeterministicValue()
-    return _ToBase(X_WA, traj_A)
+    vessel = atlas.trajectory_vessel
+    # Rows: radial wrist -> elbow, then brachial elbow -> shoulder; reversed: shoulder -> wrist.
+    nearest = np.concatenate([atlas.trajectory[vessel == "radial", :3],
+                              atlas.trajectory[vessel == "brachial", :3]])[::-1]
+    centre = np.concatenate([atlas.vessels["radial"][:, :3],
+                             atlas.vessels["brachial"][:, :3]])[::-1]
+    up = atlas.skin_normals[:, 2] > 0.0
+    skin = atlas.skin_points[up]
+    _, j = cKDTree(skin[:, :2]).query(centre[:, :2])
+    above = skin[j]
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(above, axis=0), axis=1) > 1e-9])
+    return {"above": _ToBase(X_WA, above[keep]), "nearest": _ToBase(X_WA, nearest)}
 
 
 def _ToBase(X_WA, p_A: np.ndarray) -> np.ndarray:

@@ -6,13 +6,16 @@ registered onto the bent arm, and a force-controlled scan along it.
 
 1. The volunteer's patient model (anatomy) replaces the placeholder arm in the station.
 2. The simulated RGB-D camera renders it; the documented Kinect-like noise model is applied;
-   simulated keypoints give the joints (perception).
+   simulated keypoints give the joints: the true joint centres projected into the image plus
+   2 px of noise, a stand-in for a trained detector (perception).
 3. The arm's surface is extracted per segment (the paper's adaptive-threshold search, robust
    mode) into a cloud in the robot base B (perception).
 4. The straight V1 atlas and its paper path (1/3 of the upper arm to the wrist) are registered
    onto that cloud (registration); the probe poses come out in B.
 5. The scan is planned (IK, toppra) and simulated with the hybrid impedance controller and the
-   safety supervisor (motion), holding 5 N.
+   safety supervisor (motion), holding 5 N on an ideal force signal (the contact result).
+
+Steps 1-4 are ``drake_us.volunteer_scan.RegisterVolunteer``.
 
 Prints one JSON line with the registration's cross-track error against the volunteer's true
 trajectory and the scan's force and tracking figures; writes force_log.csv and poses.csv.
@@ -23,7 +26,6 @@ import json
 import logging
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -52,76 +54,47 @@ def main(argv=None) -> int:
 
 
 def Run(args) -> dict:
-    from drake_us.atlas.anatomy import ArmModel, GetSubject
+    from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
+    from drake_us.control.safety import SafetyConfig
     from drake_us.paths import DEFAULT_SCENARIO_FILE
-    from drake_us.perception.camera import DepthNoiseModel
-    from drake_us.perception.keypoints import SimulatedKeypointDetector
-    from drake_us.perception.simulation import RenderVolunteer
-    from drake_us.perception.systems import ExtractTarget
     from drake_us.planning.path import PosesFromArray
-    from drake_us.registration.atlas_source import SkinTrajectory
-    from drake_us.registration.config import RegistrationConfig
+    from drake_us.planning.scan_plan import PlanScan, ScanConfig
     from drake_us.registration.evaluation import CrossTrack
-    from drake_us.registration.register import ArmCloud, RegisterArm
-    from drake_us.registration.atlas_source import DefaultAtlasSource
+    from drake_us.scan_diagram import MakeScanDiagram
     from drake_us.scenario import LoadScenario
+    from drake_us.volunteer_scan import RegisterVolunteer, WidenWorkspaceToPath
 
     # Absolute: scenario paths that are relative are taken from the scenario file's folder.
     out = (Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="drake_us_scan_"))).resolve()
     out.mkdir(parents=True, exist_ok=True)
     figures = {"volunteer": args.id, "elbow_deg": args.elbow_deg, "out": str(out)}
-    rng = np.random.default_rng(0)
 
-    # 1-2. The volunteer in the station, one camera frame.
-    start = time.perf_counter()
-    frame = RenderVolunteer(args.id, args.elbow_deg, out / "patient")
-    depth = DepthNoiseModel().Apply(frame.depth_m, rng)
-    X_CB = frame.X_BC.inverse()
-    p_CJ = {name: X_CB @ p for name, p in frame.p_BJ.items()}
-    keypoints = SimulatedKeypointDetector(frame.intrinsics).Detect(p_CJ, rng)
-    joints_px = keypoints.Require()
-
-    # 3. Arm surface in the robot base.
-    target = ExtractTarget(depth, frame.intrinsics, joints_px, frame.X_BC)
-    p_B = np.concatenate([target.forearm.p_B, target.upperarm.p_B])
-    n_B = np.concatenate([target.forearm.n_B, target.upperarm.n_B])
-    figures["perception_s"] = round(time.perf_counter() - start, 2)
-    figures["target_points"] = int(len(p_B))
-
-    # 4. Atlas -> patient.
-    config = RegistrationConfig()
-    source, path_S = DefaultAtlasSource(config)
-    result = RegisterArm(source, ArmCloud(p_B, target.joints_B, n_B), path_S, config)
-    figures["registration_s"] = round(result.seconds, 2)
-    figures["registration_converged"] = bool(result.converged)
-    if not result.converged:
-        raise DrakeUsError(f"registration did not converge ({result.message}); not scanning")
-    np.savetxt(out / "poses.csv", result.poses_T, delimiter=",", header="x,y,z,qw,qx,qy,qz",
+    # 1-4. The volunteer in the station, one camera frame (depth noise, simulated keypoints:
+    # the true joints plus 2 px noise), arm extraction, atlas -> patient registration.
+    case = RegisterVolunteer(args.id, args.elbow_deg, out / "patient", keypoints="simulated")
+    figures["perception_s"] = round(case.perception_s, 2)
+    figures["target_points"] = case.target_points
+    figures["registration_s"] = round(case.registration_s, 2)
+    figures["registration_converged"] = case.converged
+    if not case.converged:
+        raise DrakeUsError(f"registration did not converge ({case.message}); not scanning")
+    np.savetxt(out / "poses.csv", case.poses_B, delimiter=",", header="x,y,z,qw,qx,qy,qz",
                comments="")
     # Truth: the volunteer's own trajectory (skin above its radial/brachial centreline) in B.
-    scenario = LoadScenario(filename=DEFAULT_SCENARIO_FILE, scenario_name="SimScan")
-    X_WA = scenario.patient.X_WA.GetDeterministicValue()
-    truth_A = SkinTrajectory(ArmModel(GetSubject(args.id), args.elbow_deg))
-    truth_B = (X_WA.GetAsMatrix4()[:3, :3] @ truth_A.T).T + X_WA.translation()
-    cross = CrossTrack(result.path_T, truth_B)
+    cross = CrossTrack(case.path_B, case.truth_B)
     figures["cross_track_mean_mm"] = round(float(cross.mean() * 1e3), 2)
     figures["cross_track_max_mm"] = round(float(cross.max() * 1e3), 2)
     if args.no_scan:
         return figures
 
-    # 5. The scan on this volunteer.
-    from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
-    from drake_us.control.safety import SafetyConfig
-    from drake_us.planning.scan_plan import PlanScan, ScanConfig
-
-    scenario.patient.model = str(out / "patient" / "patient.sdf")
-    safety = SafetyConfig()
-    # The scan goes where the registration says the arm is: widen the workspace box to the
-    # registered path (plus a margin), never beyond what the path needs.
-    margin = np.array([0.08, 0.08, 0.15])
-    safety.workspace_lower_m = list(np.minimum(safety.workspace_lower_m, p_B.min(0) - margin))
-    safety.workspace_upper_m = list(np.maximum(safety.workspace_upper_m, p_B.max(0) + margin))
-    poses = PosesFromArray(result.poses_T)
+    # 5. The scan on this volunteer (an ideal force signal: the contact result itself; see
+    # benchmarks/control.py for the iiwa's joint-torque estimate).
+    scenario = LoadScenario(filename=DEFAULT_SCENARIO_FILE, scenario_name="SimScan")
+    scenario.patient.model = str(case.patient_sdf)
+    # The scan goes where the registration says the arm is: the workspace box grows to hold the
+    # registered path (plus a margin for the hover and lift-off poses above it), and no further.
+    safety = WidenWorkspaceToPath(SafetyConfig(), case.path_B)
+    poses = PosesFromArray(case.poses_B)
     plan = PlanScan(scenario, poses, ScanConfig(), force_limit_N=safety.force_limit_N)
     meshcat = None
     if args.meshcat:
@@ -129,7 +102,8 @@ def Run(args) -> dict:
 
         meshcat = Meshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    logs, _ = SimulateScan(scenario, plan, safety=safety)
+    scan = MakeScanDiagram(scenario, plan, safety=safety, meshcat=meshcat)
+    logs, _ = SimulateScan(scenario, plan, safety=safety, scan=scan)
     WriteForceLog(logs, out / "force_log.csv")
     metrics = MeasureScan(scenario, logs)
     figures.update(

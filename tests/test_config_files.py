@@ -26,9 +26,11 @@ CASES = [
     ("drake_us.control.config", "LoadScanRunConfig", "ScanRunConfig",
      "scan:\n  target_force_N: 4.0\n  timing:\n    scan_speed_m_s: 0.02\n"
      "impedance:\n  compliant_stiffness_N_m: 200.0\n"
-     "safety:\n  workspace_lower_m: [0.1, -0.5, 0.0]\n",
+     "safety:\n  workspace_lower_m: [0.1, -0.5, 0.0]\n"
+     "force_sensor:\n  enabled: true\n  bias_force_W_N: [0.0, 0.0, -0.2]\n",
      {"scan.target_force_N": 4.0, "scan.timing.scan_speed_m_s": 0.02,
-      "impedance.compliant_stiffness_N_m": 200.0, "safety.workspace_lower_m": [0.1, -0.5, 0.0]}),
+      "impedance.compliant_stiffness_N_m": 200.0, "safety.workspace_lower_m": [0.1, -0.5, 0.0],
+      "force_sensor.enabled": True, "force_sensor.bias_force_W_N": [0.0, 0.0, -0.2]}),
     ("drake_us.reconstruction.config", "LoadReconstructionConfig", "ReconstructionConfig",
      "latency_s: 0.033\n", {"latency_s": 0.033}),
     ("drake_us.imaging.config", "LoadUltrasoundConfig", "UltrasoundConfig",
