@@ -176,7 +176,14 @@ def test_volunteer_writes_every_file(capsys, tmp_path, subject, elbow_deg):
     u, w = lm["shoulder"] - lm["elbow"], lm["wrist"] - lm["elbow"]
     angle = np.degrees(np.arccos(u @ w / np.linalg.norm(u) / np.linalg.norm(w)))
     assert abs(angle - elbow_deg) < 1.0
-    json.loads((tmp_path / "truth.json").read_text())
+    # truth.json describes this volunteer: its angle, its landmarks (those of landmarks.json) and
+    # the lumen radius of the radial artery the centreline file measured.
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["elbow_deg"] == pytest.approx(elbow_deg)
+    for name, p in lm.items():
+        np.testing.assert_allclose(truth["landmarks_A_m"][name], p, atol=1e-9)
+    radial = np.loadtxt(tmp_path / "vessels" / "radial.csv", delimiter=",", skiprows=1)
+    assert abs(np.median(radial[:, 3]) - truth["vessel_radius_m"]["radial_artery"]) < 0.2e-3
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from drake_us.cli import main
+from drake_us.registration.evaluation import CrossTrack
 from drake_us.registration.io import WriteCloudPly, WriteJointsJson, WriteXyzCsv
 from synthetic_arm import MakeSyntheticCase
 
@@ -10,7 +11,9 @@ from synthetic_arm import MakeSyntheticCase
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("reg")
-    source, path, target, _ = MakeSyntheticCase(150.0, seed=4, num_target=8000, num_source=12000)
+    source, path, target, truth = MakeSyntheticCase(150.0, seed=4, num_target=8000,
+                                                    num_source=12000)
+    np.save(d / "truth.npy", truth)
     WriteCloudPly(d / "S.ply", source.points, source.normals)
     WriteJointsJson(d / "SJ.json", source.joints)
     WriteCloudPly(d / "T.ply", target.points)
@@ -39,6 +42,13 @@ def test_register_writes_one_pose_per_path_row(files, capsys):
     assert data.shape == (len(path), 7)
     assert np.allclose(np.linalg.norm(data[:, 3:], axis=1), 1.0)
     assert "wrote" in capsys.readouterr().out
+    # The poses are the transferred path, not just well-formed rows: on the target's true path
+    # (within 3 mm mean, 8 mm max on this small, noisy 8000-point target; a path left at the
+    # source or merely aligned is centimetres off) with the beam pointing down into the arm.
+    cross = CrossTrack(data[:, :3], np.load(files / "truth.npy"))
+    assert cross.mean() < 3e-3 and cross.max() < 8e-3, (cross.mean(), cross.max())
+    z = Rotation.from_quat(data[:, [4, 5, 6, 3]]).as_matrix()[:, :, 2]
+    assert np.all(z[:, 2] < -0.5)
 
 
 def _Write(d, name, text):
@@ -119,3 +129,6 @@ def test_register_without_source_uses_the_atlas(tmp_path):
     _, path = DefaultAtlasSource(RegistrationConfig())
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     assert data.shape == (len(path), 7)
+    # The atlas path landed on this volunteer's own trajectory (the acceptance bound).
+    cross = CrossTrack(data[:, :3], case.truth)
+    assert cross.mean() < 2e-3 and cross.max() < 5e-3, (cross.mean(), cross.max())
