@@ -139,3 +139,19 @@ def test_hardware_camera_images_arrive():
     scenario = LoadScenario(filename=SCENARIO_FILE, scenario_name="HardwareScan")
     images = _WaitForMessage(DrakeLcm(), scenario.camera.lcm_channel, lcmt_image_array)
     assert images.num_images >= 2  # colour and depth
+
+
+def test_scan_diagram_never_adds_gravity_twice():
+    """Both of MakeScanStation's drivers compensate gravity: asking the loop to add it too is
+    refused; a station built elsewhere must say whether it needs it."""
+    from drake_us.errors import DrakeUsError
+    from drake_us.station import MakeScanStation
+
+    scenario = LoadScenario(filename=SCENARIO_FILE, scenario_name="SimScan")
+    plan = _ShortPlan(scenario)
+    with pytest.raises(DrakeUsError, match="twice"):
+        MakeScanDiagram(scenario, plan, add_gravity=True)
+    with pytest.raises(DrakeUsError, match="needs add_gravity"):
+        MakeScanDiagram(scenario, plan, station=MakeScanStation(scenario, camera=False))
+    scan = MakeScanDiagram(scenario, plan)
+    assert not scan.controller._add_gravity
