@@ -13,6 +13,10 @@ of the dataclasses named here. Example (any subset)::
     force_sensor:            # ForceSensorConfig, drake_us/control/force_sensor.py
       enabled: true          # the iiwa joint-torque estimate's noise, delay and bias
 
+With a noisy force (``force_sensor.enabled``, or on hardware) give the supervisor a filtered force
+rate too (``safety: {force_filter_s: 0.02}``, as ``benchmarks/control.py`` does): the raw
+tick-to-tick rate of 0.5 N noise would trip its look-ahead.
+
 The force target is ``scan.target_force_N`` (or ``--target-force``): the controller's
 ``impedance.target_force_N`` is set from it, so the plan and the controller cannot disagree.
 """
