@@ -9,8 +9,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-# OpenMP or numba's own work queue; the TBB layer is tried last (an old TBB only warns).
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+# numba's own work queue: it survives fork() (dataset workers fork a process that has simulated
+# frames; GNU OpenMP aborts there), and the simulator is called from one thread per process.
+numba.config.THREADING_LAYER = "workqueue"
 
 
 @numba.njit(cache=True, inline="always")

@@ -147,3 +147,18 @@ def test_simulated_source_follows_the_probe_in_the_station(phantom_sim, scenario
     # At home the probe is in the air above the phantom: nothing is imaged.
     assert X_WP.translation()[2] > 0.05
     assert source.GetOutputPort("ultrasound.image").Eval(source.GetMyContextFromRoot(ctx)).data.max() == 0
+
+
+def _PhantomMean(shift_m):
+    sim = MakePhantomSimulator(UltrasoundConfig(), envelope_oversample=2)
+    return float(sim.Simulate(RigidTransform([shift_m, 0, 0]), noise_seed=1).image.mean())
+
+
+def test_the_simulator_runs_in_forked_workers_after_the_parent_used_it():
+    """Dataset builders fork worker processes; a threading layer that is not fork-safe hangs them."""
+    import multiprocessing as mp
+
+    parent = _PhantomMean(0.0)
+    with mp.get_context("fork").Pool(2) as pool:
+        children = pool.map_async(_PhantomMean, [0.0, 1e-4]).get(timeout=120)
+    assert children[0] == pytest.approx(parent) and children[1] != pytest.approx(parent)
