@@ -38,13 +38,14 @@ OUT = slice(0, 2)        # requested offset along +x, +y of P, m (the lateral_co
 BLEND_P = slice(2, 4)    # replayed ruckig blend: position, velocity, acceleration of the offset
 BLEND_V = slice(4, 6)
 BLEND_A = slice(6, 8)
-X_HAT = slice(8, 10)     # the blend's position at the previous frame (when the image was taken)
-LOST = 10                # frames in a row without the tracked artery
-TRACK_U = 11             # tracked centroid column, px (NaN: no track)
-TRACK_V = 12             # tracked centroid row, px
-STOPPED = 13             # 1 once the scan was stopped for a lost artery
-LAST_T = 14              # time of the previous update, s (NaN before the first)
-SIZE = 15
+LOST = 8                 # frames in a row without the tracked artery
+TRACK_U = 9              # tracked centroid column, px (NaN: no track)
+TRACK_V = 10             # tracked centroid row, px
+STOPPED = 11             # 1 once the scan was stopped for a lost artery
+LAST_T = 12              # time of the previous update, s (NaN before the first)
+HISTORY = 13             # the blend's position at the last MAX_LATENCY updates, newest first, (2,) each
+MAX_LATENCY = 4
+SIZE = HISTORY + 2 * MAX_LATENCY
 
 
 def InitialState() -> np.ndarray:
@@ -121,9 +122,13 @@ class CenteringLaw:
         track is kept). Returns (state, reason) with a non-empty reason once the scan must stop."""
         c = self.config
         x = x.copy()
-        x_hat_prev = x[BLEND_P].copy()
+        # Where the probe was when the frame now read was taken, ``image_latency_frames`` ago.
+        # History slot j holds the blend's position at the update j + 1 ticks before this one.
+        k = min(max(int(c.image_latency_frames), 0), MAX_LATENCY)
+        x[HISTORY + 2:] = x[HISTORY:-2].copy()
+        x[HISTORY:HISTORY + 2] = x[BLEND_P]
         self._ReplayBlend(x, t)
-        x[X_HAT] = x_hat_prev  # where the probe was when the frame now read was taken
+        x_hat = x[BLEND_P].copy() if k == 0 else x[HISTORY + 2 * (k - 1):HISTORY + 2 * k].copy()
         x[LAST_T] = t
         if not active or x[STOPPED] > 0.5:
             if not active:
@@ -145,7 +150,7 @@ class CenteringLaw:
         if np.hypot(*e) <= c.dead_band_m:
             return x, ""
         plan = c.sigma * x[OUT]
-        seen = (x[X_HAT] if c.lag_compensation else plan) + e
+        seen = (x_hat if c.lag_compensation else plan) + e
         dP = seen - plan
         out = plan + dP
         n = np.hypot(*out)

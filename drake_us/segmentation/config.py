@@ -112,6 +112,10 @@ class CenteringConfig:
     # source's ruckig blend) instead of where it was asked to be; false = the paper's literal form,
     # which overshoots or keeps a bias with the blend's lag (see centering.py).
     lag_compensation: bool = True
+    # Frames between the image's acquisition and the update that reads its mask: 1 when the
+    # segmenter reads the frame as it is acquired; 2 with a source that holds its frame in state
+    # (drake_us.imaging.systems: the segmenter sees it one tick later, the centering one more).
+    image_latency_frames: int = 2
     # Offsets of the artery from the image centre below this are not corrected (no dithering), m.
     dead_band_m: float = 0.0003
     # Frames in a row without the artery that stop the scan.

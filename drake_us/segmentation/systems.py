@@ -9,6 +9,7 @@ import logging
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.errors import DrakeUsError
 from drake_us.planning.blending import BlendingConfig
@@ -57,8 +58,9 @@ class ArterySegmenter(LeafSystem):
         - centroid
         - visible
 
-    ``ultrasound.image``: abstract, the B-mode frame as a numpy (H, W) uint8 array (a pydrake
-    ``ImageGray8U`` is accepted too). It is read once per ``period_s`` (the frame rate) in an
+    ``ultrasound.image``: abstract, the B-mode frame as a pydrake ``ImageGrey8U`` (what the
+    sources of drake_us.imaging.systems output), or with ``numpy_input=True`` a numpy (H, W)
+    uint8 array. It is read once per ``period_s`` (the frame rate) in an
     unrestricted update; the track (previous frame and mask for the OF-UNet) lives in abstract
     state. ``mask``: abstract (H, W) bool of the tracked artery; ``centroid``: (2,) column, row of
     the tracked component, px (NaN when not visible); ``visible``: (1,) 1 when it is. A frame of
@@ -66,12 +68,13 @@ class ArterySegmenter(LeafSystem):
     never a crash.
     """
 
-    def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0):
+    def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
+                 numpy_input: bool = False):
         super().__init__()
         self._segmenter = segmenter
         self._gate_px = gate_px
-        self._image_port = self.DeclareAbstractInputPort("ultrasound.image",
-                                                         AbstractValue.Make(np.zeros((0, 0), np.uint8)))
+        model = np.zeros((0, 0), np.uint8) if numpy_input else ImageGrey8U()
+        self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(SegmenterState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._Segment)
         ticket = {self.abstract_state_ticket(self._state_index)}

@@ -13,6 +13,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.planning.blending import BlendingConfig, CorrectionBlender
 from drake_us.segmentation.config import CenteringConfig
@@ -77,7 +78,7 @@ def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_aft
     b = DiagramBuilder()
     probe = b.AddSystem(KinematicProbe())
     image = b.AddSystem(ArteryImage(artery_x_m, blank_after_s))
-    seg = b.AddSystem(ArterySegmenter(ThresholdSegmenter()))
+    seg = b.AddSystem(ArterySegmenter(ThresholdSegmenter(), numpy_input=True))
     cen = b.AddSystem(CenteringSystem(config, X_PI, W, SX))
     b.Connect(probe.get_output_port(), image.get_input_port())
     b.Connect(image.get_output_port(), seg.GetInputPort("ultrasound.image"))
@@ -95,55 +96,74 @@ def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_aft
     return data.sample_times(), data.data()[0], stop
 
 
-class SimulatedImage(LeafSystem):
-    """B-mode frames of the simulator along a path ``path_offset_m`` beside the volunteer's radial
-    artery, scanned at ``speed_m_s`` from ``start_fraction`` of the artery, the probe shifted by
-    the blended lateral offset. ``truth`` collects (t, lateral error of the probe from the
-    artery's centre in mm, from the simulator's own mask) for every frame rendered."""
+class PathPose(LeafSystem):
+    """X_BP (abstract RigidTransform; B = the arm frame A here) of a probe scanning at ``speed_m_s``
+    along a path ``path_offset_m`` beside the volunteer's radial artery, shifted by the blended
+    lateral offset."""
 
-    def __init__(self, volunteer="V5", path_offset_m=0.004, speed_m_s=0.01, start_fraction=0.4):
+    def __init__(self, arm, path_offset_m=0.004, speed_m_s=0.01, start_fraction=0.4):
         super().__init__()
-        from drake_us.atlas.anatomy.model import ArmModel
-        from drake_us.imaging.bmode import BModeSimulator
-        from drake_us.imaging.tissue import AnalyticTissue
         from drake_us.segmentation.dataset import ArteryRange
 
-        self.arm = ArmModel(volunteer, 140.0)
-        self.sim = BModeSimulator(AnalyticTissue(self.arm))
-        lo, hi = ArteryRange(self.arm)
-        self._s0 = lo + start_fraction * (hi - lo)
-        self._v = speed_m_s
-        self._d = path_offset_m
-        self.truth = []
+        lo, hi = ArteryRange(arm)
+        self._arm, self._s0, self._v, self._d = arm, lo + start_fraction * (hi - lo), speed_m_s, path_offset_m
         self._offset = self.DeclareVectorInputPort("offset", 6)
-        self.DeclareAbstractOutputPort("image", lambda: AbstractValue.Make(np.zeros((0, 0), np.uint8)), self._Calc)
+        self.DeclareAbstractOutputPort("X_BP", lambda: AbstractValue.Make(RigidTransform()), self._Calc)
 
     def _Calc(self, context, output):
         from drake_us.segmentation.dataset import SkinPose
 
-        t = context.get_time()
         x = self._offset.Eval(context)[0]
-        f = self.sim.Simulate(SkinPose(self.arm, self._s0 + self._v * t, self._d + x), force_N=5.0,
-                              noise_seed=int(t * 1000))
-        ys, xs = np.nonzero(f.mask)
-        err = ((xs.mean() + 0.5) - self.sim.W / 2) * self.sim.sx * 1e3 if len(xs) else np.nan
-        self.truth.append((t, err))
-        output.set_value(f.image)
+        output.set_value(SkinPose(self._arm, self._s0 + self._v * context.get_time(), self._d + x))
 
 
-def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, **kwargs):
-    """The loop with simulated B-mode frames and a real segmenter; returns (t, error mm) per frame."""
+class MaskError(LeafSystem):
+    """Lateral error (mm) of the probe from the artery's centre in the source's own truth mask,
+    sampled each frame (NaN without the artery)."""
+
+    def __init__(self, width_px, sx_m, period_s=1 / 30):
+        super().__init__()
+        self._w, self._sx = width_px, sx_m
+        self._mask = self.DeclareAbstractInputPort("mask", AbstractValue.Make(ImageGrey8U()))
+        self._x = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
+        self.DeclareStateOutputPort("error_mm", self._x)
+
+    def _Update(self, context, state):
+        m = np.asarray(self._mask.Eval(context).data)[..., 0]
+        xs = np.nonzero(m)[1]
+        state.set_value(self._x, [((xs.mean() + 0.5) - self._w / 2) * self._sx * 1e3 if len(xs) else np.nan])
+
+
+def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, volunteer="V5", **kwargs):
+    """Kinematic probe + the imaging stage's SimulatedUltrasoundSource + a real segmenter + the
+    centering; returns (t, lateral error of the probe from the artery, mm) per frame."""
+    from drake_us.atlas.anatomy.model import ArmModel
+    from drake_us.imaging.bmode import BModeSimulator
+    from drake_us.imaging.systems import SimulatedUltrasoundSource
+    from drake_us.imaging.tissue import AnalyticTissue
+
+    arm = ArmModel(volunteer, 140.0)
+    us = BModeSimulator(AnalyticTissue(arm))
     b = DiagramBuilder()
     probe = b.AddSystem(KinematicProbe())
-    image = b.AddSystem(SimulatedImage(**kwargs))
+    pose = b.AddSystem(PathPose(arm, **kwargs))
+    source = b.AddSystem(SimulatedUltrasoundSource(us))
     seg = b.AddSystem(ArterySegmenter(segmenter))
-    cen = b.AddSystem(CenteringSystem(config, image.sim.X_PI, image.sim.W, image.sim.sx))
-    b.Connect(probe.get_output_port(), image.get_input_port())
-    b.Connect(image.get_output_port(), seg.GetInputPort("ultrasound.image"))
+    cen = b.AddSystem(CenteringSystem(config, us.X_PI, us.W, us.sx))
+    err = b.AddSystem(MaskError(us.W, us.sx))
+    b.Connect(probe.get_output_port(), pose.get_input_port())
+    b.Connect(pose.get_output_port(), source.GetInputPort("X_BP"))
+    b.Connect(source.GetOutputPort("ultrasound.image"), seg.GetInputPort("ultrasound.image"))
+    b.Connect(source.GetOutputPort("ultrasound.mask"), err.get_input_port())
     b.Connect(seg.GetOutputPort("centroid"), cen.GetInputPort("centroid"))
     b.Connect(seg.GetOutputPort("visible"), cen.GetInputPort("visible"))
     b.Connect(cen.GetOutputPort("lateral_correction"), probe.get_input_port())
+    log = b.AddSystem(VectorLogSink(1, publish_period=1 / 30))
+    b.Connect(err.get_output_port(), log.get_input_port())
     sim = Simulator(b.Build())
     sim.AdvanceTo(duration_s)
-    data = np.array(image.truth)
-    return data[:, 0], data[:, 1]
+    data = log.FindLog(sim.get_mutable_context())
+    t, e = data.sample_times(), data.data()[0]
+    keep = t > 0.1  # the first frames precede the first image
+    return t[keep], e[keep]

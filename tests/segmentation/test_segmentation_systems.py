@@ -12,7 +12,7 @@ from drake_us.segmentation.systems import ArterySegmenter
 def _Run(segmenter, frame, t=0.1):
     b = DiagramBuilder()
     src = b.AddSystem(ConstantValueSource(AbstractValue.Make(frame)))
-    seg = b.AddSystem(ArterySegmenter(segmenter))
+    seg = b.AddSystem(ArterySegmenter(segmenter, numpy_input=True))
     b.Connect(src.get_output_port(), seg.GetInputPort("ultrasound.image"))
     sim = Simulator(b.Build())
     sim.AdvanceTo(t)

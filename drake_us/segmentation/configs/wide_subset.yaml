@@ -7,7 +7,7 @@ network:
 
 train:
   epochs: 1
-  max_frames: 1200
+  max_frames: 480
   batch_size: 8
   threads: 1
   val_frames: 300
