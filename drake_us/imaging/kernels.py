@@ -1,7 +1,8 @@
 """The simulator's per-pixel loops, compiled with numba (fused: no temporary images).
 
 Pure functions on arrays; ``bmode.py`` documents what they compute. Hashes are MurmurHash3's 32-bit
-finaliser on uint64 arithmetic masked to 32 bits.
+finaliser on 64-bit integers masked to 32 bits. The loops release the GIL, so a frame can be
+computed on another thread while the plant steps.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def _Cell(value, inv_cell):
     return np.int64(np.floor(value * inv_cell)) & 0xFFFFFFFF
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
+@numba.njit(cache=True, parallel=True, fastmath=True, nogil=True)
 def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
                 echo_amp, spec_amp, phase_re, phase_im, ox, oz, out_re, out_im):
     """Echo sources on the simulation grid (nz, nx), written into out_re / out_im.
@@ -90,7 +91,7 @@ def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_i
             out_im[k, i] = si
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True)
+@numba.njit(cache=True, parallel=True, fastmath=True, nogil=True)
 def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env):
     """Adds noise, takes the envelope, blanks uncoupled columns and averages down to (H, W).
 
@@ -118,7 +119,7 @@ def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env
             out_env[v, u] = acc * scale
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, nogil=True)
 def TextureCells(c_along, c_u, c_w, inv_along, inv_across, seed, table):
     """(H, W) value of ``table`` (a power-of-two length) hashed from each pixel's coarse cell."""
     H, W = c_along.shape
