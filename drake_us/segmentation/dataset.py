@@ -173,7 +173,9 @@ def BuildDataset(out_dir, volunteers, *, sweeps: int = 5, frames: int = 300, loo
     path = out / "dataset.json"
     old = json.loads(path.read_text())["sweeps"] if path.is_file() else []
     names = {e["name"] for e in entries}
-    ctx = mp.get_context("fork")
+    # Fresh worker processes: a fork of a process whose OpenCV, OpenMP or Open3D thread pools
+    # already ran (the test session, a notebook) can hang in the child.
+    ctx = mp.get_context("spawn")
     with ctx.Pool(max(1, processes)) as pool:
         results = pool.map(_SimulateSweep, jobs, chunksize=1)
     all_entries = [e for e in old if e["name"] not in names] + entries
