@@ -131,13 +131,14 @@ class BModeSimulator:
         # Two-way amplitude TGC of the reference medium on the output rows, nepers.
         self._np_per_m_per_dBcmMHz = 2.0 * f_MHz * 100.0 * math.log(10.0) / 20.0
         self._tgc_rows = np.exp(probe.attenuation_dB_cm_MHz * self._np_per_m_per_dBcmMHz * self.y_I)
-        # Thread counts are process-wide: touched only when they differ (re-sizing OpenCV's pool
-        # in a forked worker can hang on the parent's pool).
+        # Thread counts are process-wide. A forked worker leaves them alone: its loops run serially
+        # (kernels.InForkedChild) and re-sizing OpenCV's pool there can hang on the parent's.
         threads = max(1, min(int(sim.threads), numba.config.NUMBA_NUM_THREADS))
-        if numba.get_num_threads() != threads:
-            numba.set_num_threads(threads)
-        if cv2.getNumThreads() != threads:
-            cv2.setNumThreads(threads)
+        if not kernels.InForkedChild():
+            if numba.get_num_threads() != threads:
+                numba.set_num_threads(threads)
+            if cv2.getNumThreads() != threads:
+                cv2.setNumThreads(threads)
         k0 = 2 * np.pi * probe.centre_frequency_Hz / probe.speed_of_sound_m_s
         self._phase_re = np.cos(-2 * k0 * self.zs_I).astype(np.float32)
         self._phase_im = np.sin(-2 * k0 * self.zs_I).astype(np.float32)

@@ -7,12 +7,29 @@ computed on another thread while the plant steps.
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 
-# numba's own work queue: it survives fork() (dataset workers fork a process that has simulated
-# frames; GNU OpenMP aborts there), and the simulator is called from one thread per process.
-numba.config.THREADING_LAYER = "workqueue"
+# OpenMP is the fastest layer here (about 6 ms a frame less than numba's work queue), but a forked
+# child of a process that ran it aborts on its first parallel region. Forked children (a fork
+# start method's workers) therefore run the same loops compiled serially.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+_in_forked_child = False
+
+
+def _MarkForkedChild():
+    global _in_forked_child
+    _in_forked_child = True
+
+
+os.register_at_fork(after_in_child=_MarkForkedChild)
+
+
+def InForkedChild() -> bool:
+    """True in a process forked from the one that imported this module (serial loops only)."""
+    return _in_forked_child
 
 
 @numba.njit(cache=True, inline="always")
@@ -32,8 +49,13 @@ def _Cell(value, inv_cell):
     return np.int64(np.floor(value * inv_cell)) & 0xFFFFFFFF
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True, nogil=True)
-def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
+@numba.njit(cache=True, inline="always")
+def _Bilinear(grid, ch, kz, kx, w00, w01, w10, w11):
+    return (w00 * grid[ch, kz, kx] + w01 * grid[ch, kz, kx + 1]
+            + w10 * grid[ch, kz + 1, kx] + w11 * grid[ch, kz + 1, kx + 1])
+
+
+def _SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_im, seed,
                 echo_amp, spec_amp, phase_re, phase_im, ox, oz, out_re, out_im):
     """Echo sources on the simulation grid (nz, nx), written into out_re / out_im.
 
@@ -69,17 +91,17 @@ def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_i
                 w01 = (1 - az) * ax
                 w10 = az * (1 - ax)
                 w11 = az * ax
-                c = np.empty(4)
-                for ch in range(4):
-                    c[ch] = (w00 * coarse[ch, kz, kx] + w01 * coarse[ch, kz, kx + 1]
-                             + w10 * coarse[ch, kz + 1, kx] + w11 * coarse[ch, kz + 1, kx + 1])
-                base = _Fmix32(_Fmix32(_Cell(c[2], inv_cell) + seed) ^ ((_Cell(c[1], inv_cell) * 0x9E3779B1) & 0xFFFFFFFF))
+                along = _Bilinear(coarse, 0, kz, kx, w00, w01, w10, w11)
+                u = _Bilinear(coarse, 1, kz, kx, w00, w01, w10, w11)
+                w = _Bilinear(coarse, 2, kz, kx, w00, w01, w10, w11)
+                d_along = _Bilinear(coarse, 3, kz, kx, w00, w01, w10, w11)
+                base = _Fmix32(_Fmix32(_Cell(w, inv_cell) + seed) ^ ((_Cell(u, inv_cell) * 0x9E3779B1) & 0xFFFFFFFF))
                 for j in range(S):
-                    ia = _Cell(c[0] + offsets[j] * c[3], inv_along)
+                    ia = _Cell(along + offsets[j] * d_along, inv_along)
                     idx = _Fmix32(base ^ ((ia * 0x27D4EB2F) & 0xFFFFFFFF)) & mask
-                    w = weights[k, j]
-                    sr += w * table_re[idx]
-                    si += w * table_im[idx]
+                    wj = weights[k, j]
+                    sr += wj * table_re[idx]
+                    si += wj * table_im[idx]
                 sr *= a
                 si *= a
             if first_row:
@@ -91,8 +113,7 @@ def SourceField(coarse, inv_cell, inv_along, offsets, weights, table_re, table_i
             out_im[k, i] = si
 
 
-@numba.njit(cache=True, parallel=True, fastmath=True, nogil=True)
-def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env):
+def _EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env):
     """Adds noise, takes the envelope, blanks uncoupled columns and averages down to (H, W).
 
     r, i: (nz, nx) IQ; noise: (N,) standard normals; offset: where this frame's noise starts in it;
@@ -119,8 +140,7 @@ def EnvelopeImage(r, i, noise, offset, noise_rows, coupled_cols, ox, oz, out_env
             out_env[v, u] = acc * scale
 
 
-@numba.njit(cache=True, parallel=True, nogil=True)
-def TextureCells(c_along, c_u, c_w, inv_along, inv_across, seed, table):
+def _TextureCells(c_along, c_u, c_w, inv_along, inv_across, seed, table):
     """(H, W) value of ``table`` (a power-of-two length) hashed from each pixel's coarse cell."""
     H, W = c_along.shape
     mask = table.shape[0] - 1
@@ -132,3 +152,30 @@ def TextureCells(c_along, c_u, c_w, inv_along, inv_across, seed, table):
                         ^ ((_Cell(c_w[v, u], inv_across) * 0x85EBCA77) & 0xFFFFFFFF))
             out[v, u] = table[h & mask]
     return out
+
+
+def _Both(fn, **flags):
+    # The serial twin is not cached: numba's cache keys a function by its name, and the two
+    # would load each other's code (the parallel one, in the child).
+    return (numba.njit(cache=True, parallel=True, nogil=True, **flags)(fn),
+            numba.njit(cache=False, nogil=True, **flags)(fn))
+
+
+_SOURCE_FIELD = _Both(_SourceField, fastmath=True)
+_ENVELOPE_IMAGE = _Both(_EnvelopeImage, fastmath=True)
+_TEXTURE_CELLS = _Both(_TextureCells)
+
+
+def SourceField(*args):
+    """See ``_SourceField``."""
+    return _SOURCE_FIELD[_in_forked_child](*args)
+
+
+def EnvelopeImage(*args):
+    """See ``_EnvelopeImage``."""
+    return _ENVELOPE_IMAGE[_in_forked_child](*args)
+
+
+def TextureCells(*args):
+    """See ``_TextureCells``."""
+    return _TEXTURE_CELLS[_in_forked_child](*args)
