@@ -48,9 +48,9 @@ def Register(subparsers) -> None:
 
 
 def _Config(path):
-    from drake_us.imaging.config import LoadUltrasoundConfig, UltrasoundConfig
+    from drake_us.imaging.config import LoadUltrasoundConfig
 
-    return LoadUltrasoundConfig(path) if path is not None else UltrasoundConfig()
+    return LoadUltrasoundConfig(path)
 
 
 def _Station():

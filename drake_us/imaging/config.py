@@ -23,9 +23,8 @@ import dataclasses
 import math
 import typing
 
-from pydrake.common.yaml import yaml_load_typed
-
 from drake_us.errors import DrakeUsError
+from drake_us.yaml_config import LoadConfigFile
 
 
 @dataclasses.dataclass
@@ -224,11 +223,8 @@ class FrameGrabberConfig:
 
 
 def LoadUltrasoundConfig(path) -> UltrasoundConfig:
-    """Reads an UltrasoundConfig YAML file; any problem is one DrakeUsError."""
-    try:
-        config = yaml_load_typed(schema=UltrasoundConfig, filename=str(path))
-    except (RuntimeError, TypeError, ValueError, OSError) as e:
-        raise DrakeUsError(f"ultrasound config {path} is not valid: {str(e).strip().splitlines()[0]}") from None
+    """Reads an UltrasoundConfig YAML file (None: the defaults); any problem is one DrakeUsError."""
+    config = LoadConfigFile(UltrasoundConfig, path, what="ultrasound config")
     ValidateUltrasoundConfig(config)
     return config
 
