@@ -398,9 +398,10 @@ class BModeSimulator:
         imped[above_skin] = 1.5  # gel
         atten[above_skin] = 0.0
         if wall.any():
+            # The wall's impedance makes its reflection coefficient against blood the configured one.
             echo[wall] = t.vessel_wall_echogenicity
             r = t.vessel_wall_reflection
-            imped[wall] = 1.66 * (1 + r) / (1 - r)
+            imped[wall] = self._imped[self._target] * (1 + r) / (1 - r)
         tex = self._Texture(coarse)
         if tex is not None:
             muscle = labels == self._muscle
@@ -423,8 +424,7 @@ class BModeSimulator:
         # each elevation slice, and specular echoes coherent at the boundary's depth.
         re = np.empty((self.nz, self.nx), np.float32)
         im = np.empty((self.nz, self.nx), np.float32)
-        tcfg = self.config.tissue
-        kernels.SourceField(coarse, 1.0 / tcfg.scatterer_cell_m, 1.0 / tcfg.scatterer_cell_along_m,
+        kernels.SourceField(coarse, 1.0 / t.scatterer_cell_m, 1.0 / t.scatterer_cell_along_m,
                             self.slice_offsets_m, self._elevation_rows, self._table_re, self._table_im,
                             self._seed, np.ascontiguousarray(echo * amp), np.ascontiguousarray(spec * amp),
                             self._phase_re, self._phase_im, self.ox, self.oz, re, im)
