@@ -45,3 +45,17 @@ def test_atlas_to_scan_scans_the_volunteer(tmp_path):
     assert figures["tangential_rms_mm"] <= 1.0
     assert figures["orientation_rms_deg"] <= 1.0
     assert (tmp_path / "run" / "force_log.csv").is_file()
+
+
+@pytest.mark.slow
+def test_ultrasound_to_vessel_measures_the_radius(tmp_path, capsys):
+    """The imaging half end to end: simulated sweep, shipped OF-UNet masks, vessel against truth."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("ultrasound_to_vessel", REPO_ROOT / "examples" / "ultrasound_to_vessel.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    assert example.main(["--length-mm", "40", "--out", str(tmp_path)]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["radius_error_mean_mm"] <= 0.06 and report["radius_error_max_mm"] <= 0.13
+    assert report["after_icp"]["surface_within_0_4mm"] >= 0.8

@@ -33,6 +33,8 @@ def Register(subparsers) -> None:
     sim.add_argument("--elbow-deg", type=float, default=140.0, help="elbow angle, deg (default: %(default)s)")
     sim.add_argument("--path", type=Path, help="probe-pose path CSV x,y,z,qw,qx,qy,qz (X_BP on the skin, robot "
                                                "base; as drake-us register writes) instead of the artery path")
+    sim.add_argument("--length-mm", type=float, help="sweep only the first L mm of the path (the paper measures "
+                                                      "70 mm of the radial artery); default: all of it")
     sim.add_argument("--force-N", type=float, default=5.0, help="contact force, N (default: %(default)s)")
     sim.add_argument("--speed-mm-s", type=float, default=10.0, help="probe speed, mm/s (default: %(default)s)")
     sim.add_argument("--config", type=Path, help="UltrasoundConfig YAML (drake_us/imaging/config.py)")
@@ -88,6 +90,8 @@ def _Simulate(args) -> int:
         path_A = ArterySkinPath(model, config.target_vessel)
     if args.path is not None:
         path_A = [X_BA.inverse() @ X for X in ReadPosePathCsv(args.path)]
+    if args.length_mm is not None:
+        path_A = _FirstStretch(path_A, args.length_mm * 1e-3)
     press = args.force_N / config.tissue.contact_stiffness_N_m
     t, poses = SweepPoses(path_A, speed_m_s=args.speed_mm_s * 1e-3, frame_rate_Hz=config.image.frame_rate_Hz,
                           press_depth_m=press)
@@ -102,6 +106,17 @@ def _Simulate(args) -> int:
     print(json.dumps({"frames": len(folder), "out": str(out), "duration_s": float(t[-1]),
                       "target_visible_fraction": visible}))
     return 0
+
+
+def _FirstStretch(path, length_m: float):
+    """The poses of ``path`` within its first ``length_m`` of arc length (at least two)."""
+    if not (math.isfinite(length_m) and length_m > 0):
+        raise DrakeUsError(f"--length-mm must be a positive number, got {length_m * 1e3}.")
+    p = np.array([X.translation() for X in path])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    if length_m > arc[-1] + 1e-9:
+        raise DrakeUsError(f"--length-mm {length_m * 1e3:g} is longer than the path ({arc[-1] * 1e3:.1f} mm).")
+    return path[:max(2, int(np.searchsorted(arc, length_m, side="right")))]
 
 
 def _Phantom(args) -> int:

@@ -121,6 +121,8 @@ def test_simulate_command_along_a_given_path(tmp_path, capsys):
     (["--volunteer", "V9"], "Unknown subject id"),
     (["--elbow-deg", "40"], "elbow angle"),
     (["--force-N", "nan"], "--force-N"),
+    (["--length-mm", "-3"], "--length-mm"),
+    (["--length-mm", "5000"], "longer than the path"),
 ])
 def test_simulate_command_refuses_bad_input(tmp_path, capsys, args, message):
     assert main(["ultrasound", "simulate", *args, "--out", str(tmp_path / "x")]) == 2
