@@ -190,7 +190,9 @@ class FrameFolderSource(_FrameSourceBase):
             raise DrakeUsError(f"the frame folder {folder} holds no frames.")
         g = self._folder.geometry
         t = self._folder.t_s
-        period = check_period_s or (float(np.min(np.diff(t))) if len(t) > 1 and np.min(np.diff(t)) > 0 else 1.0 / 30)
+        # Checked as often as frames arrive (at most every millisecond, a frame of a 1 kHz grabber).
+        gaps = np.diff(t)
+        period = check_period_s or (max(float(np.min(gaps[gaps > 0])), 1e-3) if np.any(gaps > 0) else 1.0 / 30)
         super().__init__(g.width_px, g.height_px, period)
         self._times = t - t[0] + float(start_time_s)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period_s, 0.0, self._Acquire)
