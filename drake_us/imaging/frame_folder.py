@@ -32,11 +32,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pydrake.common.eigen_geometry import Quaternion
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 
 from drake_us.calibration import Calibration, LoadCalibration, SaveCalibration
 from drake_us.errors import DrakeUsError
+from drake_us.planning.path import PosesFromArray, PosesToArray
 
 FRAMES_CSV_HEADER = ("index", "t", "x", "y", "z", "qw", "qx", "qy", "qz")
 FRAME_NAME_DIGITS = 6
@@ -70,19 +70,6 @@ class ImageGeometry:
         if not ok:
             raise DrakeUsError(f"{where} must give positive width_px, height_px and two positive "
                                f"pixel_spacing_m values, got {dataclasses.asdict(self)}.")
-
-
-def PoseRow(X_BP: RigidTransform) -> list[float]:
-    """``x, y, z, qw, qx, qy, qz`` of a pose (metres, unit quaternion)."""
-    q = X_BP.rotation().ToQuaternion()
-    return [*X_BP.translation(), q.w(), q.x(), q.y(), q.z()]
-
-
-def PoseFromRow(row) -> RigidTransform:
-    """Inverse of :func:`PoseRow`; the quaternion is normalised."""
-    row = np.asarray(row, dtype=float)
-    q = row[3:7] / np.linalg.norm(row[3:7])
-    return RigidTransform(RotationMatrix(Quaternion(q)), row[:3])
 
 
 class FrameFolderWriter:
@@ -130,7 +117,7 @@ class FrameFolderWriter:
             if folder == "masks":
                 image = np.where(image > 0, 255, 0)
             cv2.imwrite(str(self.out_dir / folder / name), image.astype(np.uint8))
-        self._rows.append([index, float(t), *PoseRow(X_BP)])
+        self._rows.append([index, float(t), *PosesToArray([X_BP])[0]])
         if len(self._rows) % self._flush_every == 0:
             self._WriteCsv()
         return index
@@ -177,7 +164,7 @@ class FrameFolder:
         return len(self.frame_paths)
 
     def X_BP(self, i: int) -> RigidTransform:
-        return PoseFromRow(self.pose_rows[i])
+        return PosesFromArray(self.pose_rows[i:i + 1])[0]
 
     def Frame(self, i: int) -> np.ndarray:
         """Frame i as (H, W) uint8."""

@@ -14,13 +14,13 @@ import math
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.trajectories import PiecewiseQuaternionSlerp
 
 from drake_us.atlas.pipeline.trajectory import NearestSkinPoints
 from drake_us.errors import DrakeUsError
 from drake_us.imaging.frame_folder import FrameFolderWriter, ImageGeometry
+from drake_us.planning.path import PosesFromArray
 from drake_us.registration.probe_poses import ProbePoses
 
 
@@ -42,15 +42,7 @@ def ArterySkinPath(model, vessel: str = "radial_artery", *, start_m: float = 0.0
     p, n = traj[:, :3], traj[:, 3:]
     step = np.concatenate([[1.0], np.linalg.norm(np.diff(p, axis=0), axis=1)])
     p, n = p[step > 1e-6], n[step > 1e-6]
-    return PosesFromRows(ProbePoses(p, n, smoothing_sigma_m))
-
-
-def PosesFromRows(rows: np.ndarray) -> list[RigidTransform]:
-    """(N, 7) ``x, y, z, qw, qx, qy, qz`` -> RigidTransforms (unit quaternions)."""
-    out = []
-    for r in np.asarray(rows, float):
-        out.append(RigidTransform(RotationMatrix(Quaternion(r[3:7] / np.linalg.norm(r[3:7]))), r[:3]))
-    return out
+    return PosesFromArray(ProbePoses(p, n, smoothing_sigma_m))
 
 
 def ReadPosePathCsv(path) -> list[RigidTransform]:
@@ -72,7 +64,7 @@ def ReadPosePathCsv(path) -> list[RigidTransform]:
         raise DrakeUsError(f"the path {path} needs at least two rows of 7 numbers.")
     if not np.all(np.isfinite(data)) or np.any(np.abs(np.linalg.norm(data[:, 3:], axis=1) - 1) > 1e-3):
         raise DrakeUsError(f"the path {path} has non-finite values or non-unit quaternions.")
-    return PosesFromRows(data)
+    return PosesFromArray(data)
 
 
 def SweepPoses(path: list[RigidTransform], *, speed_m_s: float, frame_rate_Hz: float,

@@ -93,7 +93,7 @@ def LoadAtlasTissue(atlas_dir) -> tuple[LabelVolumeTissue, list]:
     import nibabel as nib
 
     from drake_us.atlas.pipeline import LoadAtlas
-    from drake_us.imaging.sweep import PosesFromRows
+    from drake_us.planning.path import PosesFromArray
     from drake_us.registration.probe_poses import ProbePoses
 
     d = Path(atlas_dir)
@@ -123,4 +123,4 @@ def LoadAtlasTissue(atlas_dir) -> tuple[LabelVolumeTissue, list]:
     rows = rows[::-1]  # trajectory.csv runs wrist -> elbow; sweeps go elbow -> wrist
     step = np.concatenate([[1.0], np.linalg.norm(np.diff(rows[:, :3], axis=0), axis=1)])
     rows = rows[step > 1e-6]
-    return tissue, PosesFromRows(ProbePoses(rows[:, :3], rows[:, 3:], 5.0e-3))
+    return tissue, PosesFromArray(ProbePoses(rows[:, :3], rows[:, 3:], 5.0e-3))

@@ -1,7 +1,6 @@
 """Frame folders, configuration files and the ``drake-us ultrasound`` commands, bad input included."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -98,13 +97,13 @@ def test_simulate_command_along_a_given_path(tmp_path, capsys):
     # A short path over V1's radial artery, written in the robot base as drake-us register would.
     from drake_us.atlas.anatomy import ArmModel
     from drake_us.imaging.commands import _Station
-    from drake_us.imaging.frame_folder import PoseRow
+    from drake_us.planning.path import PosesToArray
     from drake_us.imaging.sweep import ArterySkinPath
 
     X_BA, _ = _Station()
     path = ArterySkinPath(ArmModel("V1", 140))[60:64]
     csv = tmp_path / "path.csv"
-    csv.write_text("x,y,z,qw,qx,qy,qz\n" + "".join(",".join(f"{v:.9f}" for v in PoseRow(X_BA @ X)) + "\n" for X in path))
+    csv.write_text("x,y,z,qw,qx,qy,qz\n" + "".join(",".join(f"{v:.9f}" for v in PosesToArray([X_BA @ X])[0]) + "\n" for X in path))
     assert main(["ultrasound", "simulate", "--volunteer", "V1", "--path", str(csv), "--speed-mm-s", "10",
                  "--quiet", "--out", str(tmp_path / "us")]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
