@@ -19,7 +19,7 @@ _COMMAND_MODULES = (
     "drake_us.atlas.commands",
     "drake_us.perception.commands",
     "drake_us.registration.commands",
-    "drake_us.control.commands",
+    "drake_us.scan.commands",
     "drake_us.imaging.commands",
     "drake_us.segmentation.commands",
     "drake_us.reconstruction.commands",

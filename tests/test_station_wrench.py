@@ -14,9 +14,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_us.control.hybrid_impedance import ContactForceFromWrench
-from drake_us.control.robot_model import MakeRobotModel
+from drake_us.robot.model import MakeRobotModel
 from drake_us.planning.command import Phase
-from drake_us.scan_diagram import MakeScanDiagram
+from drake_us.scan.diagram import MakeScanDiagram
 from drake_us.scenario import LoadScenario
 from drake_us.station_systems import ProbeWrenchFromJointTorques
 from tests.conftest import SCENARIO_FILE

@@ -8,7 +8,7 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_us.control.hybrid_impedance import (
     ContactForceFromWrench, HybridImpedanceLaw, ImpedanceConfig)
-from drake_us.control.robot_model import DeclarePlantStateCache, RobotModel
+from drake_us.robot.model import DeclarePlantStateCache, RobotModel
 from drake_us.planning import command as cmd
 
 # Layout of the controller's memory (the discrete state group not exposed on a port).

@@ -10,7 +10,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
 from drake_us.control.hybrid_impedance import ContactForceFromWrench
-from drake_us.control.robot_model import DeclarePlantStateCache, RobotModel
+from drake_us.robot.model import DeclarePlantStateCache, RobotModel
 from drake_us.control.safety import (
     REASON_TEXT, CheckLimits, HoldTorque, MinJerk, Mode, NextMode, Reason, RetractJointStep,
     SafetyConfig, ValidateSafetyConfig)

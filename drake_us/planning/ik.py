@@ -22,7 +22,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.solvers import Solve
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_us.control.robot_model import IIWA_JOINT_NAMES
+from drake_us.robot.model import IIWA_JOINT_NAMES
 from drake_us.errors import DrakeUsError
 from drake_us.planning.path import ValidatePath
 from drake_us.station import AddStationModels

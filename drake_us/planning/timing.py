@@ -18,7 +18,7 @@ import toppra.algorithm
 import toppra.constraint
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_us.control.robot_model import IIWA_VELOCITY_LIMIT_DEG_S
+from drake_us.robot.model import IIWA_VELOCITY_LIMIT_DEG_S
 from drake_us.errors import DrakeUsError
 
 

@@ -12,15 +12,15 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_us.control.evaluation import CollectLogs, MeasureScan, SimulateScan
-from drake_us.control.robot_model import MakeRobotModel
+from drake_us.scan.simulate import CollectLogs, MeasureScan, SimulateScan
+from drake_us.robot.model import MakeRobotModel
 from drake_us.control.safety import Mode, Reason, SafetyConfig
 from drake_us.control.supervisor_system import Interventions
 from drake_us.planning.command import Phase
 from drake_us.planning.ik import PathIk
 from drake_us.planning.path import PlaceholderArmTopPath
 from drake_us.planning.scan_plan import PlanScan, ScanConfig
-from drake_us.scan_diagram import MakeScanDiagram
+from drake_us.scan.diagram import MakeScanDiagram
 from drake_us.scenario import LoadScenario
 from tests.conftest import SCENARIO_FILE
 

@@ -8,7 +8,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from drake_us.control.hybrid_impedance import (
     ContactForceFromWrench, HybridImpedanceLaw, ImpedanceConfig, RotationError,
     ValidateImpedanceConfig)
-from drake_us.control.robot_model import MakeRobotModel
+from drake_us.robot.model import MakeRobotModel
 from drake_us.control.safety import (
     CheckLimits, Mode, NextMode, Reason, RetractJointStep, SafetyConfig)
 from drake_us.errors import DrakeUsError

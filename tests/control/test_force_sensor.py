@@ -7,7 +7,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_us.control.evaluation import MeasureScan, SimulateScan
+from drake_us.scan.simulate import MeasureScan, SimulateScan
 from drake_us.control.safety import Mode, SafetyConfig
 from drake_us.control.force_sensor import (
     AddForceSensorModel, ForceSensorConfig, IiwaJointTorqueSensor, SeedForceSensorNoise)

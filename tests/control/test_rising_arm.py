@@ -11,11 +11,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_us.calibration import LoadCalibration
-from drake_us.control.evaluation import CollectLogs
+from drake_us.scan.simulate import CollectLogs
 from drake_us.control.safety import Mode, Reason, SafetyConfig
 from drake_us.paths import AddDrakeUsPackage
 from drake_us.planning.command import Phase
-from drake_us.scan_diagram import MakeScanDiagram
+from drake_us.scan.diagram import MakeScanDiagram
 from drake_us.station_systems import ProbeWrenchFromContact
 from tests.control.test_closed_loop import _Scenario, _ShortPlan
 

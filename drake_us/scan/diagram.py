@@ -17,7 +17,7 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSi
 from drake_us.control.controller_system import HybridImpedanceController
 from drake_us.control.force_sensor import AddForceSensorModel, ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig, ValidateImpedanceConfig
-from drake_us.control.robot_model import MakeRobotModel, RobotModel
+from drake_us.robot.model import MakeRobotModel, RobotModel
 from drake_us.control.safety import SafetyConfig
 from drake_us.control.supervisor_system import SafetySupervisor
 from drake_us.errors import DrakeUsError

@@ -62,7 +62,7 @@ def _RunScan(args: argparse.Namespace) -> int:
         if value is not None and not (math.isfinite(value) and value > 0):
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
     from drake_us.control.config import LoadScanRunConfig
-    from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
+    from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
     from drake_us.control.force_sensor import ValidateForceSensorConfig
     from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
     from drake_us.control.safety import ValidateSafetyConfig

@@ -12,12 +12,12 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from drake_us.control.force_sensor import ForceSensorConfig, SeedForceSensorNoise
 from drake_us.control.hybrid_impedance import ContactForceFromWrench, ImpedanceConfig
-from drake_us.control.robot_model import MakeRobotModel
+from drake_us.robot.model import MakeRobotModel
 from drake_us.control.safety import Mode, SafetyConfig
 from drake_us.planning import command as cmd
 from drake_us.planning.command import PHASE_NAMES, Phase
 from drake_us.planning.scan_plan import ScanPlan
-from drake_us.scan_diagram import MakeScanDiagram, ScanDiagram, TickLogSlices
+from drake_us.scan.diagram import MakeScanDiagram, ScanDiagram, TickLogSlices
 
 
 @dataclasses.dataclass

@@ -1,0 +1,1 @@
+"""The iiwa + probe model that planning and control share (kinematics, limits, plant)."""
