@@ -100,21 +100,24 @@ class FrameFolderWriter:
         return self._rows[-1][1] if self._rows else float("-inf")
 
     def Write(self, t: float, X_BP: RigidTransform, frame: np.ndarray, *, mask: np.ndarray | None = None,
-              vessel_ids: np.ndarray | None = None) -> int:
-        """Appends one frame (H, W) uint8 taken at time ``t`` (s) with the probe at X_BP; returns its index."""
+              vessel_ids: np.ndarray | None = None, mask_truth: np.ndarray | None = None) -> int:
+        """Appends one frame (H, W) uint8 taken at time ``t`` (s) with the probe at X_BP; returns its index.
+
+        ``mask``: the target artery's mask (masks/); ``mask_truth``: in a run whose ``masks/`` are
+        a network's, the simulator's own mask beside it (masks_truth/, same 0/255 format)."""
         shape = (self.geometry.height_px, self.geometry.width_px)
         if frame.shape != shape or frame.dtype != np.uint8:
             raise DrakeUsError(f"a frame must be {shape} uint8, got {frame.shape} {frame.dtype}.")
         index = len(self._rows)
         name = FrameName(index)
         cv2.imwrite(str(self.out_dir / "frames" / name), frame)
-        for folder, image in (("masks", mask), ("vessel_ids", vessel_ids)):
+        for folder, image in (("masks", mask), ("vessel_ids", vessel_ids), ("masks_truth", mask_truth)):
             if image is None:
                 continue
             if image.shape != shape:
                 raise DrakeUsError(f"a {folder} image must be {shape}, got {image.shape}.")
             (self.out_dir / folder).mkdir(exist_ok=True)
-            if folder == "masks":
+            if folder != "vessel_ids":
                 image = np.where(image > 0, 255, 0)
             cv2.imwrite(str(self.out_dir / folder / name), image.astype(np.uint8))
         self._rows.append([index, float(t), *PosesToArray([X_BP])[0]])

@@ -279,6 +279,16 @@ def GrabbedToFrame(frame: np.ndarray, config: FrameGrabberConfig) -> np.ndarray:
     return cv2.resize(frame, (config.width_px, config.height_px), interpolation=cv2.INTER_AREA)
 
 
+def _MaskArray(value, shape) -> np.ndarray:
+    """(H, W) uint8 from an ImageGrey8U or a numpy mask; a segmenter's empty mask (before its
+    first frame) as zeros of the frame's shape."""
+    array = np.asarray(value.data[:, :, 0] if hasattr(value, "data") and not isinstance(value, np.ndarray)
+                       else value)
+    if array.shape != tuple(shape):
+        return np.zeros(shape, np.uint8)
+    return array.astype(np.uint8)
+
+
 class FrameFolderRecorder(LeafSystem):
     """Writes the frames of a source into a frame folder as they arrive.
 
@@ -290,14 +300,19 @@ class FrameFolderRecorder(LeafSystem):
         - ultrasound.timestamp
         - ultrasound.X_BP
         - ultrasound.mask (optional)
+        - ultrasound.mask_truth (optional)
 
+    ``ultrasound.mask``: abstract ImageGrey8U, or with ``mask_is_array`` an (H, W) numpy mask (the
+    ArterySegmenter's), to write to masks/; ``ultrasound.mask_truth``: the simulator's mask, to masks_truth/. Connect
+    them so that they belong to the frame on ``ultrasound.image`` when the recorder runs (its
+    events fall at ``offset_s`` into each period).
     A frame is written when the timestamp moves on (checked by a publish event every ``period_s``,
     so run it at least as often as the source's frame rate); ``frames.csv`` is
     kept current every 30 frames and at ``Close()``, so an interrupted scan keeps a readable folder.
     """
 
     def __init__(self, out_dir, geometry: ImageGeometry, X_PI: RigidTransform, *, period_s: float = 1.0 / 30,
-                 with_masks: bool = True):
+                 with_masks: bool = True, offset_s: float | None = None, mask_is_array: bool = False):
         super().__init__()
         self.writer = FrameFolderWriter(out_dir, geometry, X_PI)
         self._with_masks = with_masks
@@ -305,8 +320,12 @@ class FrameFolderRecorder(LeafSystem):
         self._image_in = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(blank))
         self._time_in = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
         self._pose_in = self.DeclareAbstractInputPort("ultrasound.X_BP", AbstractValue.Make(RigidTransform()))
-        self._mask_in = self.DeclareAbstractInputPort("ultrasound.mask", AbstractValue.Make(blank))
-        self.DeclarePeriodicPublishEvent(period_s, 0.5 * period_s, self._Record)
+        # A segmenter's mask is a numpy (H, W) bool array, a source's an ImageGrey8U.
+        mask_model = np.zeros((0, 0), bool) if mask_is_array else blank
+        self._mask_in = self.DeclareAbstractInputPort("ultrasound.mask", AbstractValue.Make(mask_model))
+        self._truth_in = self.DeclareAbstractInputPort("ultrasound.mask_truth", AbstractValue.Make(blank))
+        self.DeclarePeriodicPublishEvent(period_s, 0.5 * period_s if offset_s is None else offset_s,
+                                         self._Record)
 
     def _Record(self, context):
         # A sink like Drake's loggers: the folder is its output; the last written time is the
@@ -315,10 +334,12 @@ class FrameFolderRecorder(LeafSystem):
         if t < 0 or (self.writer.count and t <= self.writer.last_time_s):
             return EventStatus.DidNothing()
         image = self._image_in.Eval(context).data[:, :, 0]
-        mask = None
+        mask = truth = None
         if self._with_masks and self._mask_in.HasValue(context):
-            mask = self._mask_in.Eval(context).data[:, :, 0]
-        self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask)
+            mask = _MaskArray(self._mask_in.Eval(context), image.shape)
+        if self._with_masks and self._truth_in.HasValue(context):
+            truth = _MaskArray(self._truth_in.Eval(context), image.shape)
+        self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask, mask_truth=truth)
         return EventStatus.Succeeded()
 
     def Close(self):

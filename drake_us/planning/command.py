@@ -28,6 +28,9 @@ class Phase(enum.IntEnum):
     HOME = 4
     DONE = 5
     RETRACT = 6
+    # Before a plan exists (the scan diagram looks, registers and plans inside the simulation):
+    # the probe holds its home pose. Last, so that the values above never change.
+    WAIT = 7
 
 
 PHASE_NAMES = {p.value: p.name.lower() for p in Phase}

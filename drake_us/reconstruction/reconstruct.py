@@ -156,10 +156,28 @@ def IntensityVolume(folder: FrameFolder, X_BI: np.ndarray, used: np.ndarray,
     return np.clip(np.nan_to_num(value, nan=0.0) + 0.5, 0, 255).astype(np.uint8), grid
 
 
+def SelectFrames(folder: FrameFolder, select) -> FrameFolder:
+    """The frames of ``folder`` where ``select`` (N,) bool is true, as a folder of their own."""
+    select = np.asarray(select, bool)
+    if select.shape != (len(folder.t_s),):
+        raise DrakeUsError(f"a frame selection needs one flag per frame ({len(folder.t_s)}), got "
+                           f"{select.shape}.")
+    if not select.any():
+        raise DrakeUsError("no frame selected for the reconstruction.")
+    keep = np.flatnonzero(select)
+    return dataclasses.replace(
+        folder, t_s=folder.t_s[keep], pose_rows=folder.pose_rows[keep],
+        frame_paths=[folder.frame_paths[i] for i in keep],
+        mask_paths=None if folder.mask_paths is None else [folder.mask_paths[i] for i in keep])
+
+
 def RunReconstruction(frames_dir, out_dir, *, config: ReconstructionConfig, masks_dir=None,
-                      truth_path=None, truth_pose_path=None) -> dict:
+                      truth_path=None, truth_pose_path=None, select=None) -> dict:
     """Everything ``drake-us reconstruct`` does: reads, reconstructs, compares, writes ``out_dir``
     (see the package docstring); returns the report.json dictionary.
+
+    ``select``: (N,) bool over the folder's frames, those to use (e.g. a scan's frames over the
+    stretch of artery it measures); None = all.
 
     Every input is checked before anything is written.
     """
@@ -171,6 +189,8 @@ def RunReconstruction(frames_dir, out_dir, *, config: ReconstructionConfig, mask
     from drake_us.reconstruction.comparison import CompareWithTruth, LoadTruthVessel
 
     folder = LoadFrameFolder(frames_dir, masks=masks_dir)
+    if select is not None:
+        folder = SelectFrames(folder, select)
     truth = None
     if truth_pose_path is not None and truth_path is None:
         raise DrakeUsError("--truth-pose needs --truth.")

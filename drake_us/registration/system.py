@@ -26,6 +26,11 @@ class RegistrationState:
     converged: bool = False
     message: str = "no request yet"
 
+    def __deepcopy__(self, memo):
+        # Never changed once made (each request stores a new one); Drake copies abstract state
+        # at every (here per-step) unrestricted update.
+        return self
+
 
 class RegistrationSystem(LeafSystem):
     """Registers the atlas onto the patient's cloud once per request; outputs the probe path.
@@ -36,6 +41,7 @@ class RegistrationSystem(LeafSystem):
         input_ports:
         - target_cloud
         - target_joints
+        - target_normals (optional)
         - request
         output_ports:
         - probe_path
@@ -63,6 +69,10 @@ class RegistrationSystem(LeafSystem):
                                                          AbstractValue.Make(np.zeros((0, 3))))
         self._joints_port = self.DeclareAbstractInputPort("target_joints",
                                                           AbstractValue.Make(dict()))
+        # The cloud's outward unit normals (N, 3) in B, as the perception's port of that name
+        # gives them; unconnected, the registration estimates its own.
+        self._normals_port = self.DeclareAbstractInputPort("target_normals",
+                                                           AbstractValue.Make(np.zeros((0, 3))))
         self._request_port = self.DeclareVectorInputPort("request", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(RegistrationState()))
         self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybeRegister)
@@ -90,7 +100,10 @@ class RegistrationSystem(LeafSystem):
             if hasattr(cloud, "points"):
                 cloud = np.asarray(cloud.points)
             joints = self._joints_port.Eval(context)
-            result = RegisterArm(self._source, ArmCloud(np.asarray(cloud, float), joints),
+            normals = None
+            if self._normals_port.HasValue(context):
+                normals = np.asarray(self._normals_port.Eval(context), float)
+            result = RegisterArm(self._source, ArmCloud(np.asarray(cloud, float), joints, normals),
                                  self._path_S, self._config)
             new.converged = bool(result.converged)
             new.message = result.message
@@ -102,6 +115,10 @@ class RegistrationSystem(LeafSystem):
             _log.warning("registration request %g failed: %s", request, new.message)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    def Held(self, context) -> RegistrationState:
+        """The held result (converged, message, poses) in this system's ``context``."""
+        return context.get_abstract_state(self._state_index).get_value()
 
     def _Held(self, context) -> RegistrationState:
         return context.get_abstract_state(self._state_index).get_value()

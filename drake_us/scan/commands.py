@@ -1,4 +1,5 @@
-"""``drake-us scan``: plan and run a force-controlled scan along a probe-pose path (simulated)."""
+"""``drake-us scan``: the autonomous scan of a volunteer (``--volunteer``), or a force-controlled
+scan along a given probe-pose path (simulated)."""
 
 from __future__ import annotations
 
@@ -19,12 +20,30 @@ _log = logging.getLogger(__name__)
 def Register(subparsers) -> None:
     parser = subparsers.add_parser(
         "scan",
-        help="plan (IK, toppra) and simulate a force-controlled scan along a probe-pose path",
-        description="Plan a scan along a probe-pose path (CSV rows x,y,z,qw,qx,qy,qz of X_BP, "
-        "metres; default: a line along the top of the placeholder arm) and run it in simulation "
-        "with the hybrid impedance controller and the safety supervisor. Every check (NaN "
-        "poses, unreachable poses, a target force above the limit) runs before anything moves.",
+        help="the autonomous scan of a virtual volunteer (--volunteer), or a force-controlled "
+        "scan along a probe-pose path",
+        description="With --volunteer: the whole autonomous scan in one simulated Diagram "
+        "(camera, arm extraction, atlas registration, planning, approach, force-controlled scan "
+        "with the OF-UNet keeping the artery centred, lift-off, home), then the 3D reconstruction "
+        "against the volunteer's truth; writes the run folder --out (config.yaml, camera/, "
+        "registration/, ultrasound/, force_log.csv, reconstruction/, report.json, report.html, "
+        "replay.html). Ctrl-C lifts the probe off, stops and keeps what was recorded. "
+        "Without --volunteer: plan a scan along a probe-pose path (CSV rows x,y,z,qw,qx,qy,qz of "
+        "X_BP, metres; default: a line along the top of the placeholder arm) and run it in "
+        "simulation with the hybrid impedance controller and the safety supervisor. Every check "
+        "(NaN poses, unreachable poses, a target force above the limit) runs before anything moves.",
     )
+    parser.add_argument("--volunteer", default=None,
+                        help="virtual volunteer V1..V6: run the autonomous scan on it")
+    parser.add_argument("--elbow-deg", type=float, default=None,
+                        help="the volunteer's elbow angle, deg (default: the config's, 140)")
+    parser.add_argument("--replay", dest="replay", action="store_true", default=True,
+                        help="record Meshcat into RUN/replay.html (default)")
+    parser.add_argument("--no-replay", dest="replay", action="store_false",
+                        help="no Meshcat recording (faster)")
+    parser.add_argument("--meshcat", action="store_true",
+                        help="also serve the live scene in Meshcat (prints its URL)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
     parser.add_argument("--scenario-file", default=str(DEFAULT_SCENARIO_FILE),
                         help="scenario YAML file (default: %(default)s)")
     parser.add_argument("--scenario-name", default="SimScan",
@@ -32,8 +51,10 @@ def Register(subparsers) -> None:
     parser.add_argument("--path", type=Path, default=None,
                         help="probe-pose path CSV (N rows x,y,z,qw,qx,qy,qz; a header is allowed)")
     parser.add_argument("--config", type=Path, default=None,
-                        help="scan config YAML (ScanRunConfig in drake_us/control/config.py: "
-                        "scan, impedance, safety); the options below override it")
+                        help="config YAML: with --volunteer a ScanPipelineConfig "
+                        "(drake_us/scan/config.py; RUN/config.yaml of a run is one), else a "
+                        "ScanRunConfig (drake_us/control/config.py: scan, impedance, safety); the "
+                        "options below override it")
     parser.add_argument("--target-force", type=float, default=None,
                         help="contact force to hold along the beam, N (default: the config's, 5)")
     parser.add_argument("--scan-speed", type=float, default=None,
@@ -61,6 +82,8 @@ def _RunScan(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
+    if args.volunteer is not None:
+        return _RunVolunteerScan(args)
     from drake_us.control.config import LoadScanRunConfig
     from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
     from drake_us.control.force_sensor import ValidateForceSensorConfig
@@ -107,3 +130,47 @@ def _RunScan(args: argparse.Namespace) -> int:
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(json.dumps(summary))
     return 0
+
+
+def _RunVolunteerScan(args: argparse.Namespace) -> int:
+    from drake_us.control.force_sensor import ValidateForceSensorConfig
+    from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
+    from drake_us.control.safety import ValidateSafetyConfig
+    from drake_us.scan.config import LoadScanPipelineConfig
+    from drake_us.scan.run import RunScanCase
+
+    if args.path is not None or args.scenario_name != "SimScan":
+        raise DrakeUsError("--volunteer plans its own path on the SimScan station; --path and "
+                           "--scenario-name are for the path-following scan")
+    if args.out is None:
+        raise DrakeUsError("--volunteer needs --out RUN, the run folder")
+    config = LoadScanPipelineConfig(args.config)
+    if args.target_force is not None:
+        config.scan.target_force_N = args.target_force
+    if args.scan_speed is not None:
+        config.scan.timing.scan_speed_m_s = args.scan_speed
+    config.impedance.target_force_N = config.scan.target_force_N
+    ValidateSafetyConfig(config.safety)
+    ValidateImpedanceConfig(config.impedance, force_limit_N=config.safety.force_limit_N)
+    ValidateForceSensorConfig(config.force_sensor)
+    elbow = args.elbow_deg if args.elbow_deg is not None else config.elbow_deg
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    report = RunScanCase(args.volunteer, elbow, args.out, config=config, replay=args.replay,
+                         meshcat=meshcat, progress=not args.quiet)
+    keys = ("status", "cross_track_mean_mm", "cross_track_max_mm", "force_rms_N",
+            "force_max_err_N", "visible_fraction", "radius_error_mean_mm", "radius_error_max_mm",
+            "realtime_factor")
+    print(json.dumps({k: _Round(report.get(k)) for k in keys}))
+    print(f"run folder: {Path(args.out).resolve()} (report.json, report.html)")
+    return 0 if report.get("status") == "completed" else 3
+
+
+def _Round(value):
+    if isinstance(value, float):
+        return round(value, 4) if math.isfinite(value) else None
+    return value

@@ -43,6 +43,42 @@ class ScanDiagram:
     # The force sensor model's noise source (None with an ideal sensor), for its seed.
     force_noise: object = None
     force_sensor: ForceSensorConfig = None
+    # The station's own wrench and state ports (for the tick log).
+    _true_wrench: object = None
+    _state: object = None
+    # The control period, s.
+    period_s: float = 0.001
+
+    def ExportAndLog(self, builder: DiagramBuilder) -> None:
+        """Exports ``estop``, the watchdog timestamps and ``lateral_correction`` where nothing
+        inside drives them, the station inputs left free, ``phase`` and ``supervisor_status``,
+        and adds the tick log."""
+        source, supervisor, station = self.source, self.supervisor, self.station
+        for system, name in ((supervisor, "estop"), (supervisor, "state_timestamp"),
+                             (supervisor, "image_timestamp"), (source, "lateral_correction")):
+            port = system.GetInputPort(name)
+            if not _IsConnected(builder, port):
+                builder.ExportInput(port, name)
+        # Station inputs the loop does not drive stay reachable under their own names.
+        for i in range(station.num_input_ports()):
+            port = station.get_input_port(i)
+            if port.get_name() != "iiwa.torque":
+                builder.ExportInput(port, port.get_name())
+        builder.ExportOutput(source.GetOutputPort("phase"), "phase")
+        builder.ExportOutput(supervisor.GetOutputPort("status"), "supervisor_status")
+        mux = builder.AddSystem(Multiplexer([width for _, width in TICK_LOG_FIELDS]))
+        mux.set_name("tick_log_fields")
+        sources = dict(command=source.GetOutputPort("command"), state=self._state,
+                       force=self.controller.GetOutputPort("measured_force"),
+                       status=supervisor.GetOutputPort("status"),
+                       torque=supervisor.GetOutputPort("iiwa_torque"), true_wrench=self._true_wrench)
+        for i, (name, _) in enumerate(TICK_LOG_FIELDS):
+            builder.Connect(sources[name], mux.get_input_port(i))
+        self.tick_log = LogVectorOutput(mux.get_output_port(), builder, self.period_s)
+
+
+def _IsConnected(builder: DiagramBuilder, port) -> bool:
+    return builder.IsConnectedOrExported(port)
 
 
 # Name, width and meaning of the tick log's fields, in order.
@@ -110,6 +146,22 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
                            "would add it twice")
     robot = MakeRobotModel(scenario)
     source = builder.AddSystem(ScanTrajectorySource(plan, period_s=impedance.period_s))
+    scan = AddControlLoop(builder, scenario, station, source, robot, impedance=impedance,
+                          safety=safety, force_sensor=force_sensor, add_gravity=add_gravity)
+    scan.ExportAndLog(builder)
+    scan.diagram = builder.Build()
+    scan.diagram.set_name("ScanDiagram")
+    return scan
+
+
+def AddControlLoop(builder: DiagramBuilder, scenario, station: Diagram,
+                   source: ScanTrajectorySource, robot: RobotModel, *, impedance: ImpedanceConfig,
+                   safety: SafetyConfig, force_sensor: ForceSensorConfig | None,
+                   add_gravity: bool) -> ScanDiagram:
+    """Adds the controller, the supervisor and the force sensor model between ``source`` and
+    ``station`` (both already in ``builder``) and connects them. Returns the handles with
+    ``diagram`` None; ``ExportAndLog(builder)`` then exports the loop's ports and adds the
+    tick log (after every other connection: it exports the station inputs left free)."""
     controller = builder.AddSystem(HybridImpedanceController(robot, impedance, add_gravity=add_gravity))
     supervisor = builder.AddSystem(SafetySupervisor(robot, safety, add_gravity=add_gravity))
     # Keep the plant alive as long as the systems that reference it.
@@ -134,28 +186,7 @@ def MakeScanDiagram(scenario, plan: ScanPlan, *, impedance: ImpedanceConfig | No
     builder.Connect(state, supervisor.GetInputPort("iiwa_state"))
     builder.Connect(wrench, supervisor.GetInputPort("probe_wrench"))
     builder.Connect(supervisor.GetOutputPort("iiwa_torque"), station.GetInputPort("iiwa.torque"))
-    builder.ExportInput(supervisor.GetInputPort("estop"), "estop")
-    builder.ExportInput(supervisor.GetInputPort("state_timestamp"), "state_timestamp")
-    builder.ExportInput(supervisor.GetInputPort("image_timestamp"), "image_timestamp")
-    builder.ExportInput(source.GetInputPort("lateral_correction"), "lateral_correction")
-    # Station inputs the loop does not drive stay reachable under their own names.
-    for i in range(station.num_input_ports()):
-        port = station.get_input_port(i)
-        if port.get_name() != "iiwa.torque":
-            builder.ExportInput(port, port.get_name())
-    builder.ExportOutput(source.GetOutputPort("phase"), "phase")
-    builder.ExportOutput(supervisor.GetOutputPort("status"), "supervisor_status")
-    mux = builder.AddSystem(Multiplexer([width for _, width in TICK_LOG_FIELDS]))
-    mux.set_name("tick_log_fields")
-    sources = dict(command=source.GetOutputPort("command"), state=state,
-                   force=controller.GetOutputPort("measured_force"),
-                   status=supervisor.GetOutputPort("status"),
-                   torque=supervisor.GetOutputPort("iiwa_torque"), true_wrench=true_wrench)
-    for i, (name, _) in enumerate(TICK_LOG_FIELDS):
-        builder.Connect(sources[name], mux.get_input_port(i))
-    tick_log = LogVectorOutput(mux.get_output_port(), builder, impedance.period_s)
-    diagram = builder.Build()
-    diagram.set_name("ScanDiagram")
-    return ScanDiagram(diagram=diagram, station=station, source=source, controller=controller,
-                       supervisor=supervisor, tick_log=tick_log, robot=robot, force_noise=noise,
-                       force_sensor=force_sensor)
+    return ScanDiagram(diagram=None, station=station, source=source, controller=controller,
+                       supervisor=supervisor, tick_log=None, robot=robot, force_noise=noise,
+                       force_sensor=force_sensor, _true_wrench=true_wrench, _state=state,
+                       period_s=impedance.period_s)

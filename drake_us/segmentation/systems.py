@@ -33,6 +33,8 @@ class SegmenterState:
     centroid: np.ndarray = dc.field(default_factory=lambda: np.full(2, np.nan))
     visible: bool = False
     message: str = "no frame yet"
+    # Timestamp of the frame segmented last (with the timestamp input connected), s.
+    frame_t_s: float = float("-inf")
 
 
 def _AsArray(frame):
@@ -53,6 +55,7 @@ class ArterySegmenter(LeafSystem):
         name: ArterySegmenter
         input_ports:
         - ultrasound.image
+        - ultrasound.timestamp (optional)
         output_ports:
         - mask
         - centroid
@@ -60,8 +63,10 @@ class ArterySegmenter(LeafSystem):
 
     ``ultrasound.image``: abstract, the B-mode frame as a pydrake ``ImageGrey8U`` (what the
     sources of drake_us.imaging.systems output), or with ``numpy_input=True`` a numpy (H, W)
-    uint8 array. It is read once per ``period_s`` (the frame rate) in an
-    unrestricted update; the track (previous frame and mask for the OF-UNet) lives in abstract
+    uint8 array. It is read once per ``period_s`` (the frame rate, at ``offset_s`` into each
+    period: after the source's update, the segmenter sees the frame acquired in that period) in an
+    unrestricted update; with ``ultrasound.timestamp`` connected, only a frame newer than the last
+    one segmented is read (a grabber that stops sending holds the track and its outputs); the track (previous frame and mask for the OF-UNet) lives in abstract
     state. ``mask``: abstract (H, W) bool of the tracked artery; ``centroid``: (2,) column, row of
     the tracked component, px (NaN when not visible); ``visible``: (1,) 1 when it is. A frame of
     the wrong type, dtype or channel count, or a blank frame, gives visible 0 and a logged reason,
@@ -69,14 +74,15 @@ class ArterySegmenter(LeafSystem):
     """
 
     def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
-                 numpy_input: bool = False):
+                 numpy_input: bool = False, offset_s: float = 0.0):
         super().__init__()
         self._segmenter = segmenter
         self._gate_px = gate_px
         model = np.zeros((0, 0), np.uint8) if numpy_input else ImageGrey8U()
         self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
+        self._time_port = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(SegmenterState()))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._Segment)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._Segment)
         ticket = {self.abstract_state_ticket(self._state_index)}
         self._mask_port = self.DeclareAbstractOutputPort(
             "mask", lambda: AbstractValue.Make(np.zeros((0, 0), bool)), self._CalcMask, prerequisites_of_calc=ticket)
@@ -90,7 +96,13 @@ class ArterySegmenter(LeafSystem):
 
     def _Segment(self, context, state):
         old = self._State(context)
-        new = SegmenterState(track=old.track, centroid=np.full(2, np.nan))
+        stamp = None
+        if self._time_port.HasValue(context):
+            stamp = float(self._time_port.Eval(context)[0])
+            if stamp <= old.frame_t_s:
+                return EventStatus.DidNothing()
+        new = SegmenterState(track=old.track, centroid=np.full(2, np.nan),
+                             frame_t_s=stamp if stamp is not None else old.frame_t_s)
         if not self._image_port.HasValue(context):
             new.message = "no image connected"
         else:

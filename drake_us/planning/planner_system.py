@@ -1,0 +1,109 @@
+"""ScanPlanner: the Drake shell around PlanScan, between the registration and the trajectory source."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from drake_us.errors import DrakeUsError
+from drake_us.planning.path import PosesFromArray
+from drake_us.planning.scan_plan import PlanScan, ScanConfig, ScanPlan
+
+_log = logging.getLogger(__name__)
+
+
+class PlanStatus:
+    """Values of the planner's ``status`` port."""
+
+    WAITING = 0.0   # no converged registration yet
+    PLANNED = 1.0
+    FAILED = -1.0   # the reason is in the planner's state (``Held(context).message``)
+
+
+@dc.dataclass
+class PlannerState:
+    """The planner's abstract state: the plan (or why there is none)."""
+
+    status: float = PlanStatus.WAITING
+    plan: ScanPlan | None = None
+    message: str = "waiting for a registered path"
+    planned_at_s: float = float("nan")
+
+    def __deepcopy__(self, memo):
+        # Never changed once made (the planner sets a new one): Drake copies abstract state at
+        # every unrestricted update, and a plan's trajectories are megabytes.
+        return self
+
+
+class ScanPlanner(LeafSystem):
+    """Plans the scan (IK, toppra) once the registration has a converged path.
+
+    .. pydrake_system::
+
+        name: ScanPlanner
+        input_ports:
+        - probe_path_array
+        - converged
+        output_ports:
+        - plan
+        - status
+
+    ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz`` of X_BP (the
+    RegistrationSystem's port of that name); ``converged``: (1,). The first time the path is
+    converged and non-empty, ``PlanScan`` runs in a per-step unrestricted update and its result
+    is held in abstract state: ``plan`` is the ScanPlan (None before, or when planning failed:
+    unreachable poses, a path through the table, a force above the limit), ``status`` (1,) a
+    PlanStatus value. Planning is tried once per registration result; a refusal keeps the robot
+    where it is, with the reason in the state and the log.
+    """
+
+    def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None):
+        super().__init__()
+        self._scenario = scenario
+        self._config = config
+        self._force_limit_N = float(force_limit_N)
+        self._ik = ik
+        self._path_port = self.DeclareAbstractInputPort("probe_path_array",
+                                                        AbstractValue.Make(np.zeros((0, 7))))
+        self._converged_port = self.DeclareVectorInputPort("converged", 1)
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(PlannerState()))
+        self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybePlan)
+        ticket = {self.abstract_state_ticket(self._state_index)}
+        self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(None), self._CalcPlan,
+                                       prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("status", 1, self._CalcStatus, prerequisites_of_calc=ticket)
+
+    def Held(self, context) -> PlannerState:
+        """The planner's state in its own ``context``."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _MaybePlan(self, context, state):
+        held = self.Held(context)
+        if held.status != PlanStatus.WAITING or self._converged_port.Eval(context)[0] < 0.5:
+            return EventStatus.DidNothing()
+        path = np.asarray(self._path_port.Eval(context), float)
+        if path.ndim != 2 or path.shape[0] < 2:
+            return EventStatus.DidNothing()
+        new = PlannerState(planned_at_s=context.get_time())
+        try:
+            new.plan = PlanScan(self._scenario, PosesFromArray(path), self._config,
+                                force_limit_N=self._force_limit_N, ik=self._ik)
+            new.status, new.message = PlanStatus.PLANNED, ""
+            _log.info("t=%.3f s: scan planned: %.1f s along %d poses", context.get_time(),
+                      new.plan.scan.duration, len(path))
+        except DrakeUsError as e:
+            new.status, new.message = PlanStatus.FAILED, str(e)
+            _log.warning("t=%.3f s: planning refused the registered path: %s",
+                         context.get_time(), e)
+        state.get_mutable_abstract_state(self._state_index).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _CalcPlan(self, context, output):
+        output.set_value(self.Held(context).plan)
+
+    def _CalcStatus(self, context, output):
+        output.SetAtIndex(0, self.Held(context).status)

@@ -1,0 +1,90 @@
+"""Everything ``drake-us scan --volunteer`` can be told: one typed YAML file (``--config``).
+
+``LoadScanPipelineConfig(path)`` reads it through ``yaml_load_typed``; keys left out keep the
+defaults. ``RUN/config.yaml`` of a run is this file with everything resolved, so a run can be
+repeated with ``--config RUN/config.yaml``. Example (any subset)::
+
+    volunteer: V2
+    elbow_deg: 120.0
+    scan: {target_force_N: 4.0, timing: {scan_speed_m_s: 0.008}}
+    centering: {sigma: 0.8}
+    faults: {ultrasound_drop_start_s: 5.0, ultrasound_drop_s: 0.5}
+"""
+
+# No `from __future__ import annotations`: yaml_load_typed needs real field types.
+
+import dataclasses
+from pathlib import Path
+
+from drake_us.control.force_sensor import ForceSensorConfig
+from drake_us.control.hybrid_impedance import ImpedanceConfig
+from drake_us.control.safety import SafetyConfig
+from drake_us.imaging.config import UltrasoundConfig
+from drake_us.planning.scan_plan import ScanConfig
+from drake_us.registration.config import RegistrationConfig
+from drake_us.segmentation.config import CenteringConfig
+from drake_us.yaml_config import LoadConfigFile
+
+
+def _PipelineSafety() -> SafetyConfig:
+    # The ultrasound watchdog is the scan's own (it pauses the path when frames stop, see
+    # ScanPipelineConfig.frame_timeout_s); the supervisor's is the last line behind it: a grabber
+    # frozen for 2 s holds the robot for good.
+    return SafetyConfig(image_deadline_s=2.0)
+
+
+def _PipelineCentering() -> CenteringConfig:
+    # The segmenter reads each frame a third of a period after it is taken (ArterySegmenter
+    # offset_s), so the centering sees it one frame later, not two.
+    return CenteringConfig(image_latency_frames=1)
+
+
+@dataclasses.dataclass
+class FaultConfig:
+    """Faults the simulation can inject (tests and demonstrations); all off by default."""
+
+    # The camera delivers no frame at planning (depth all invalid, as an unplugged camera).
+    camera_missing: bool = False
+    # Ultrasound frames stop for ultrasound_drop_s from ultrasound_drop_start_s after the scan
+    # phase began (s; a duration of 0 = no drop).
+    ultrasound_drop_start_s: float = 0.0
+    ultrasound_drop_s: float = 0.0
+    # The registration gets the atlas's path but no arm (its target cloud is emptied).
+    registration_fails: bool = False
+
+
+@dataclasses.dataclass
+class ScanPipelineConfig:
+    """One autonomous scan: the patient, and every stage's settings."""
+
+    # Virtual volunteer (V1..V6) and elbow angle in simulation, deg.
+    volunteer: str = "V1"
+    elbow_deg: float = 140.0
+    # Seed of the depth noise, keypoint noise and the force sensor model.
+    seed: int = 0
+    # Kinect-like depth noise on the simulated camera (perception.camera.DepthNoiseModel).
+    camera_noise: bool = True
+    # When the camera frame the plan is made on is taken, s of simulated time.
+    look_time_s: float = 0.02
+    # The scan's own ultrasound watchdog: no new frame for this long pauses the path (the probe
+    # holds in place, pressing) until frames come again, s.
+    frame_timeout_s: float = 0.15
+    # Segmentation network of the tracking (shipped weights): ofunet or unet.
+    segmentation_model: str = "ofunet"
+    # A checkpoint instead of the shipped weights ("" = shipped).
+    segmentation_checkpoint: str = ""
+    # Largest simulated time, s (a stuck scan ends with status "timeout").
+    max_sim_s: float = 400.0
+    scan: ScanConfig = dataclasses.field(default_factory=ScanConfig)
+    impedance: ImpedanceConfig = dataclasses.field(default_factory=ImpedanceConfig)
+    safety: SafetyConfig = dataclasses.field(default_factory=_PipelineSafety)
+    force_sensor: ForceSensorConfig = dataclasses.field(default_factory=ForceSensorConfig)
+    registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
+    ultrasound: UltrasoundConfig = dataclasses.field(default_factory=UltrasoundConfig)
+    centering: CenteringConfig = dataclasses.field(default_factory=_PipelineCentering)
+    faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+
+
+def LoadScanPipelineConfig(path: "str | Path | None" = None) -> ScanPipelineConfig:
+    """Reads a ScanPipelineConfig from YAML (None -> the defaults); bad files raise DrakeUsError."""
+    return LoadConfigFile(ScanPipelineConfig, path, what="scan pipeline config")

@@ -1,0 +1,371 @@
+"""The autonomous scan as one Diagram: camera to torque, with the ultrasound loop closed.
+
+``MakeScanPipeline(scenario, config, patient)`` wires, inside one simulation::
+
+    station.camera.* -> CameraSource -> ArmPerception (+ keypoints) -> RegistrationSystem
+        -> ScanPlanner -> ScanTrajectorySource -> HybridImpedanceController -> SafetySupervisor
+        -> station.iiwa.torque
+    station.body_poses -> probe pose -> SimulatedUltrasoundSource -> ArterySegmenter
+        -> CenteringSystem -> ScanTrajectorySource.lateral_correction (and .stop)
+    ultrasound frames + predicted masks (+ the simulator's masks) -> FrameFolderRecorder
+
+The phases run in simulated time: look (the camera frame at ``look_time_s``), register and plan
+(in unrestricted updates, zero simulated time: the robot holds its home pose, phase ``wait``),
+approach, descend, scan, lift-off, home. Nothing outside the simulation decides where the robot
+goes. The control loop itself (source, controller, supervisor, force sensor, tick log) is the
+one of ``drake_us.scan.diagram``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import Adder
+
+from drake_us.errors import DrakeUsError
+from drake_us.planning.command import Phase
+from drake_us.planning.planner_system import ScanPlanner
+from drake_us.planning.trajectory_source import ScanTrajectorySource
+from drake_us.scan.config import ScanPipelineConfig
+from drake_us.scan.diagram import AddControlLoop, ScanDiagram
+
+_log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class PatientModel:
+    """What the simulation knows of the patient (truth the pipeline itself never reads, except
+    through the sensor models: the camera renders the model, the keypoint model projects the
+    joints, the ultrasound simulator images the tissue)."""
+
+    arm: object              # drake_us.atlas.anatomy.ArmModel
+    sdf: Path                # its Drake model (the station's patient)
+    X_BA: RigidTransform     # the arm frame A in the robot base B
+    p_BJ: dict               # true joint centres in B
+
+
+@dataclasses.dataclass
+class ScanPipeline:
+    """The built diagram and handles to the parts a run reads after (or during) simulation."""
+
+    diagram: Diagram
+    loop: ScanDiagram
+    camera: LeafSystem
+    perception: LeafSystem
+    registration: LeafSystem
+    planner: ScanPlanner
+    ultrasound: LeafSystem
+    segmenter: LeafSystem
+    centering: LeafSystem
+    recorder: LeafSystem
+    watchdog: LeafSystem
+
+
+class FrameWatchdog(LeafSystem):
+    """``pause`` (1,) = 1 while the newest ultrasound frame is older than ``timeout_s``.
+
+    .. pydrake_system::
+
+        name: FrameWatchdog
+        input_ports:
+        - ultrasound.timestamp
+        output_ports:
+        - pause
+
+    Before the first frame (timestamp < 0) nothing pauses. Evaluated by the trajectory source
+    every control tick.
+    """
+
+    def __init__(self, timeout_s: float):
+        super().__init__()
+        self._timeout = float(timeout_s)
+        self._time_in = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
+        self.DeclareVectorOutputPort("pause", 1, self._CalcPause,
+                                     prerequisites_of_calc={self.time_ticket(),
+                                                            self._time_in.ticket()})
+
+    def _CalcPause(self, context, output):
+        stamp = self._time_in.Eval(context)[0]
+        stale = stamp >= 0.0 and context.get_time() - stamp > self._timeout
+        output.SetAtIndex(0, 1.0 if stale else 0.0)
+
+
+class UltrasoundDropout(LeafSystem):
+    """A fault: passes the frame source's image, timestamp, pose and mask through, except in a
+    window of the scan phase where it holds the last ones (frames stop coming).
+
+    .. pydrake_system::
+
+        name: UltrasoundDropout
+        input_ports:
+        - ultrasound.image
+        - ultrasound.timestamp
+        - ultrasound.X_BP
+        - ultrasound.mask
+        - phase
+        output_ports:
+        - ultrasound.image
+        - ultrasound.timestamp
+        - ultrasound.X_BP
+        - ultrasound.mask
+
+    The window starts ``start_s`` after the trajectory source entered the scan phase and lasts
+    ``duration_s``; what is passed on lives in abstract state, refreshed every ``period_s``.
+    """
+
+    def __init__(self, start_s: float, duration_s: float, period_s: float, blank_image):
+        super().__init__()
+        self._start, self._duration = float(start_s), float(duration_s)
+        from pydrake.systems.sensors import ImageGrey8U
+
+        image_model = AbstractValue.Make(blank_image)
+        self._ins = {
+            "ultrasound.image": self.DeclareAbstractInputPort("ultrasound.image", image_model),
+            "ultrasound.X_BP": self.DeclareAbstractInputPort(
+                "ultrasound.X_BP", AbstractValue.Make(RigidTransform())),
+            "ultrasound.mask": self.DeclareAbstractInputPort("ultrasound.mask", image_model),
+        }
+        self._time_in = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
+        self._phase_in = self.DeclareVectorInputPort("phase", 1)
+        held = {"ultrasound.image": blank_image, "ultrasound.X_BP": RigidTransform(),
+                "ultrasound.mask": blank_image, "t": -1.0, "scan_t0": -1.0}
+        self._state = self.DeclareAbstractState(AbstractValue.Make(held))
+        # Just after the source's frame (offset 0) and before the segmenter (a third of a period).
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.1 * period_s, self._Pass)
+        ticket = {self.abstract_state_ticket(self._state)}
+        for name in ("ultrasound.image", "ultrasound.mask"):
+            self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(ImageGrey8U()),
+                                           lambda c, o, n=name: o.set_value(self._Held(c)[n]),
+                                           prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort("ultrasound.X_BP", lambda: AbstractValue.Make(RigidTransform()),
+                                       lambda c, o: o.set_value(self._Held(c)["ultrasound.X_BP"]),
+                                       prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("ultrasound.timestamp", 1,
+                                     lambda c, o: o.SetAtIndex(0, self._Held(c)["t"]),
+                                     prerequisites_of_calc=ticket)
+
+    def _Held(self, context) -> dict:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _Pass(self, context, state):
+        held = dict(self._Held(context))
+        t = context.get_time()
+        if held["scan_t0"] < 0 and int(self._phase_in.Eval(context)[0]) == Phase.SCAN:
+            held["scan_t0"] = t
+        s = t - held["scan_t0"] if held["scan_t0"] >= 0 else -1.0
+        if self._duration > 0 and self._start <= s < self._start + self._duration:
+            if held.get("dropping") is None:
+                _log.warning("t=%.3f s: fault: ultrasound frames stop for %.2f s", t, self._duration)
+                held["dropping"] = True
+        else:
+            for name, port in self._ins.items():
+                held[name] = port.Eval(context)
+            held["t"] = float(self._time_in.Eval(context)[0])
+        state.get_mutable_abstract_state(self._state).set_value(held)
+        return EventStatus.Succeeded()
+
+
+class _BlankDepth(LeafSystem):
+    """A fault: the camera's depth with every pixel invalid (no frame from the camera)."""
+
+    def __init__(self, width: int, height: int):
+        super().__init__()
+        from pydrake.systems.sensors import ImageDepth32F
+
+        self._image = ImageDepth32F(width, height)
+        self._image.mutable_data[...] = 0.0
+        self.DeclareAbstractOutputPort("depth_image", lambda: AbstractValue.Make(self._image),
+                                       lambda c, o: o.set_value(self._image))
+
+
+def _SimulatedPatient(subject: str, elbow_deg: float, work_dir: Path, X_WA: RigidTransform) -> PatientModel:
+    from drake_us.atlas.anatomy import ArmModel, GetSubject
+
+    arm = ArmModel(GetSubject(subject), elbow_deg)
+    sdf = arm.WriteDrakeModel(work_dir)
+    p_BJ = {n: X_WA @ np.asarray(p) for n, p in arm.landmarks_A.items()}
+    return PatientModel(arm=arm, sdf=Path(sdf), X_BA=X_WA, p_BJ=p_BJ)
+
+
+def MakeSimulatedPatient(config: ScanPipelineConfig, scenario, work_dir) -> PatientModel:
+    """The volunteer of ``config`` written as a Drake model into ``work_dir`` and put in the
+    station of ``scenario`` (its ``patient.model`` is set)."""
+    from drake_us.perception.simulation import _EnsureObjNormals
+
+    work_dir = Path(work_dir)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    patient = _SimulatedPatient(config.volunteer, config.elbow_deg, work_dir,
+                                scenario.patient.X_WA.GetDeterministicValue())
+    _EnsureObjNormals(work_dir)
+    scenario.patient.model = str(patient.sdf)
+    return patient
+
+
+def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel, *,
+                     ultrasound_dir: "str | Path", meshcat=None, atlas_source=None) -> ScanPipeline:
+    """Builds the whole scan for the simulated ``scenario`` (its patient model already set, see
+    ``MakeSimulatedPatient``); the frame folder is written to ``ultrasound_dir`` as the scan
+    goes. ``atlas_source``: ``(ArmCloud, path (K, 3))`` of the registration (default: the
+    registration's default atlas source)."""
+    from drake_us.imaging.bmode import BModeSimulator
+    from drake_us.imaging.frame_folder import ImageGeometry
+    from drake_us.imaging.systems import (FrameFolderRecorder, FramePoseFromBodyPoses,
+                                          SimulatedUltrasoundSource)
+    from drake_us.imaging.tissue import AnalyticTissue
+    from drake_us.perception.camera import DepthNoiseModel
+    from drake_us.perception.simulation import StationIntrinsics
+    from drake_us.perception.systems import ArmPerception, CameraSource, SimulatedKeypoints
+    from drake_us.registration.atlas_source import DefaultAtlasSource
+    from drake_us.registration.system import RegistrationSystem
+    from drake_us.robot.model import MakeRobotModel
+    from drake_us.segmentation.checkpoint import ShippedCheckpoint
+    from drake_us.segmentation.segmenter import Segmenter
+    from drake_us.segmentation.systems import ArterySegmenter, CenteringSystem
+    from drake_us.station import MakeScanStation
+
+    if scenario.hardware:
+        raise DrakeUsError("MakeScanPipeline builds the simulated scan; the hardware scenarios "
+                           "are not wired to it yet")
+    c = config
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(scenario, meshcat, camera=True))
+    plant = station.GetSubsystemByName("plant")
+
+    # Perception: one camera frame, keypoints, the arm's surface per segment.
+    intrinsics = StationIntrinsics(scenario)
+    camera = builder.AddSystem(CameraSource(intrinsics, noise=DepthNoiseModel() if c.camera_noise else None,
+                                            seed=c.seed))
+    camera.set_name("camera_source")
+    builder.Connect(station.GetOutputPort("camera.rgb_image"), camera.GetInputPort("rgb_image"))
+    builder.Connect(station.GetOutputPort("camera.X_BC"), camera.GetInputPort("X_BC"))
+    if c.faults.camera_missing:
+        blank = builder.AddSystem(_BlankDepth(intrinsics.width, intrinsics.height))
+        builder.Connect(blank.get_output_port(), camera.GetInputPort("depth_image"))
+    else:
+        builder.Connect(station.GetOutputPort("camera.depth_image"), camera.GetInputPort("depth_image"))
+    keypoints = builder.AddSystem(SimulatedKeypoints(patient.p_BJ, intrinsics, seed=c.seed))
+    builder.Connect(camera.GetOutputPort("X_BC"), keypoints.GetInputPort("X_BC"))
+    perception = builder.AddSystem(ArmPerception(intrinsics))
+    builder.Connect(camera.GetOutputPort("depth_image"), perception.GetInputPort("depth_image"))
+    builder.Connect(keypoints.GetOutputPort("joints"), perception.GetInputPort("joints"))
+    builder.Connect(camera.GetOutputPort("X_BC"), perception.GetInputPort("X_BC"))
+
+    # Registration: once, when the look time comes.
+    source_S, path_S = atlas_source if atlas_source is not None else DefaultAtlasSource(c.registration)
+    registration = builder.AddSystem(RegistrationSystem(source_S, path_S, c.registration))
+    if c.faults.registration_fails:
+        empty = builder.AddSystem(_ConstantAbstract(np.zeros((0, 3))))
+        builder.Connect(empty.get_output_port(), registration.GetInputPort("target_cloud"))
+    else:
+        builder.Connect(perception.GetOutputPort("target_cloud"), registration.GetInputPort("target_cloud"))
+        builder.Connect(perception.GetOutputPort("target_normals"),
+                        registration.GetInputPort("target_normals"))
+    builder.Connect(perception.GetOutputPort("target_joints"), registration.GetInputPort("target_joints"))
+    look = builder.AddSystem(_LookTrigger(c.look_time_s))
+    builder.Connect(look.get_output_port(), registration.GetInputPort("request"))
+
+    # Planning, then the trajectory source that waits for the plan.
+    c.impedance.target_force_N = c.scan.target_force_N
+    planner = builder.AddSystem(ScanPlanner(scenario, c.scan, force_limit_N=c.safety.force_limit_N))
+    builder.Connect(registration.GetOutputPort("probe_path_array"), planner.GetInputPort("probe_path_array"))
+    builder.Connect(registration.GetOutputPort("converged"), planner.GetInputPort("converged"))
+    robot = MakeRobotModel(scenario)
+    q_home = np.asarray(scenario.home_position_rad, float)
+    ctx = robot.plant.CreateDefaultContext()
+    robot.plant.SetPositions(ctx, q_home)
+    X_WP_home = robot.plant.CalcRelativeTransform(ctx, robot.plant.world_frame(), robot.tip_frame)
+    source = builder.AddSystem(ScanTrajectorySource(None, period_s=c.impedance.period_s, config=c.scan,
+                                                    q_home=q_home, X_WP_home=X_WP_home))
+    builder.Connect(planner.GetOutputPort("plan"), source.GetInputPort("plan"))
+    loop = AddControlLoop(builder, scenario, station, source, robot, impedance=c.impedance,
+                          safety=c.safety, force_sensor=c.force_sensor, add_gravity=False)
+
+    # Imaging: the probe's pose -> B-mode frames at 30 Hz.
+    simulator = BModeSimulator(AnalyticTissue(patient.arm), c.ultrasound)
+    period = 1.0 / c.ultrasound.image.frame_rate_Hz
+    probe_pose = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
+    builder.Connect(station.GetOutputPort("body_poses"), probe_pose.get_input_port())
+    ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA))
+    builder.Connect(probe_pose.get_output_port(), ultrasound.GetInputPort("X_BP"))
+    builder.Connect(loop.controller.GetOutputPort("measured_force"), ultrasound.GetInputPort("force_N"))
+    frames = {name: ultrasound.GetOutputPort(name) for name in
+              ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP", "ultrasound.mask")}
+    if c.faults.ultrasound_drop_s > 0:
+        from pydrake.systems.sensors import ImageGrey8U
+
+        dropout = builder.AddSystem(UltrasoundDropout(c.faults.ultrasound_drop_start_s, c.faults.ultrasound_drop_s,
+                                                      period, ImageGrey8U(simulator.W, simulator.H)))
+        for name, port in frames.items():
+            builder.Connect(port, dropout.GetInputPort(name))
+        builder.Connect(source.GetOutputPort("phase"), dropout.GetInputPort("phase"))
+        frames = {name: dropout.GetOutputPort(name) for name in frames}
+    builder.Connect(frames["ultrasound.timestamp"], loop.supervisor.GetInputPort("image_timestamp"))
+    watchdog = builder.AddSystem(FrameWatchdog(c.frame_timeout_s))
+    builder.Connect(frames["ultrasound.timestamp"], watchdog.get_input_port())
+    builder.Connect(watchdog.get_output_port(), source.GetInputPort("pause"))
+
+    # Tracking and centering.
+    checkpoint = Path(c.segmentation_checkpoint) if c.segmentation_checkpoint else ShippedCheckpoint(c.segmentation_model)
+    segmenter = builder.AddSystem(ArterySegmenter(Segmenter.FromCheckpoint(checkpoint, model=c.segmentation_model),
+                                                  period_s=period, offset_s=period / 3))
+    builder.Connect(frames["ultrasound.image"], segmenter.GetInputPort("ultrasound.image"))
+    builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
+    centering = builder.AddSystem(CenteringSystem(c.centering, simulator.X_PI, simulator.W, simulator.sx,
+                                                  period_s=period, blending=c.scan.blending,
+                                                  blend_period_s=c.impedance.period_s))
+    builder.Connect(segmenter.GetOutputPort("centroid"), centering.GetInputPort("centroid"))
+    builder.Connect(segmenter.GetOutputPort("visible"), centering.GetInputPort("visible"))
+    builder.Connect(source.GetOutputPort("phase"), centering.GetInputPort("phase"))
+    builder.Connect(centering.GetOutputPort("lateral_correction"), source.GetInputPort("lateral_correction"))
+    # Stop: a lost artery (the centering's) or a request from outside (Ctrl-C, an operator).
+    stop = builder.AddSystem(Adder(2, 1))
+    stop.set_name("stop_requests")
+    builder.Connect(centering.GetOutputPort("stop"), stop.get_input_port(0))
+    builder.ExportInput(stop.get_input_port(1), "stop_request")
+    builder.Connect(stop.get_output_port(), source.GetInputPort("stop"))
+
+    # The frame folder, as the scan goes: frames, the network's masks, the simulator's masks.
+    geometry = ImageGeometry(width_px=simulator.W, height_px=simulator.H,
+                             pixel_spacing_m=[simulator.sx, simulator.sy])
+    recorder = builder.AddSystem(FrameFolderRecorder(ultrasound_dir, geometry, simulator.X_PI, period_s=period,
+                                                     offset_s=2 * period / 3, mask_is_array=True))
+    for name in ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP"):
+        builder.Connect(frames[name], recorder.GetInputPort(name))
+    builder.Connect(segmenter.GetOutputPort("mask"), recorder.GetInputPort("ultrasound.mask"))
+    builder.Connect(frames["ultrasound.mask"], recorder.GetInputPort("ultrasound.mask_truth"))
+
+    loop.ExportAndLog(builder)
+    diagram = builder.Build()
+    diagram.set_name("ScanPipeline")
+    loop.diagram = diagram
+    return ScanPipeline(diagram=diagram, loop=loop, camera=camera, perception=perception,
+                        registration=registration, planner=planner, ultrasound=ultrasound,
+                        segmenter=segmenter, centering=centering, recorder=recorder,
+                        watchdog=watchdog)
+
+
+class _LookTrigger(LeafSystem):
+    """``request`` (1,): 0 before ``look_time_s``, 1 from then on (one registration request)."""
+
+    def __init__(self, look_time_s: float):
+        super().__init__()
+        self._t = float(look_time_s)
+        self.DeclareVectorOutputPort("request", 1, self._Calc,
+                                     prerequisites_of_calc={self.time_ticket()})
+
+    def _Calc(self, context, output):
+        output.SetAtIndex(0, 1.0 if context.get_time() >= self._t - 1e-9 else 0.0)
+
+
+class _ConstantAbstract(LeafSystem):
+    def __init__(self, value):
+        super().__init__()
+        self._value = value
+        self.DeclareAbstractOutputPort("value", lambda: AbstractValue.Make(value),
+                                       lambda c, o: o.set_value(self._value))
