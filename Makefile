@@ -14,6 +14,18 @@ system-deps:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null; }
 
+# Headless Chromium renders report.html and replay.html in tests/scan/test_html_in_chromium.py;
+# Debian's `chromium`, from Debian's registry like libusb above. Without it those tests skip
+# (saying why), so a failed install does not stop `make test`.
+.PHONY: chromium
+chromium:
+	@command -v chromium >/dev/null || { \
+	  echo 'installing chromium (headless page tests)'; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  { $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive \
+	      apt-get install -y -qq chromium >/dev/null; } \
+	  || echo 'chromium could not be installed: the headless page tests will be skipped'; }
+
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -29,10 +41,10 @@ $(STAMP): $(BIN)/python pyproject.toml | system-deps
 demo: $(STAMP)
 	$(BIN)/python examples/atlas_to_scan.py --id V3 --elbow-deg 140 --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) chromium
 	$(BIN)/python -m pytest -q -m slow
 
 clean:
