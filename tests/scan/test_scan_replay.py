@@ -1,6 +1,7 @@
 """replay.html (Meshcat's recording as a static page) and the scan's Meshcat drawings."""
 
 import base64
+import math
 import re
 
 import numpy as np
@@ -36,6 +37,24 @@ def test_replay_page_is_self_contained_and_animated(station_replay):
     assert not any(meshcat_scene.LIVE_ULTRASOUND_PATH.encode() in c for c in commands)
     assert any(meshcat_scene.CAMERA_CLOUD_PATH.encode() in c for c in commands)
     assert any(meshcat_scene.EXECUTED_PATH_PATH.encode() in c for c in commands)
+
+
+def test_replay_shows_one_ultrasound_keyframe_at_a_time(station_replay):
+    msgpack = pytest.importorskip("msgpack", reason="msgpack comes with the 'dask' extra")
+    path, _, drawer = station_replay
+    commands = [msgpack.unpackb(c, raw=False, strict_map_key=False) for c in _Commands(path.read_text())]
+    (animation,) = [c for c in commands if c.get("type") == "set_animation"]
+    fps = 32  # StartReplayRecording's default key rate
+    tracks = {a["path"]: a["clip"]["tracks"] for a in animation["animations"]}
+    for k in range(drawer.keyframes):
+        (track,) = tracks[f"{meshcat_scene.REPLAY_ULTRASOUND_PATH}/{k:05d}"]
+        keys = [(key["time"], key["value"]) for key in track["keys"]]
+        # Keyframes were drawn at t = 0.1 k s: on from its own time, off at the next one's
+        # (Meshcat keys time t at frame floor(t fps)).
+        expected = [(0, k == 0)] + ([(math.floor(0.1 * k * fps), True)] if k else [])
+        if k + 1 < drawer.keyframes:
+            expected.append((math.floor(0.1 * (k + 1) * fps), False))
+        assert keys == expected
 
 
 def test_remote_loads_finds_what_a_page_would_fetch():
