@@ -272,6 +272,11 @@ def _CameraSection(run: Path, status: str) -> str:
         image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if image is None:
             parts.append(_Missing(p.name, "unreadable image", status))
+        elif "label" in p.stem.lower():
+            labels = image if image.ndim == 2 else image[..., 0]
+            scaled = (labels.astype(np.int64) * 53 % 256).astype(np.uint8)  # distinct colours per label
+            parts.append(_Img(_EncodePng(cv2.applyColorMap(scaled, cv2.COLORMAP_HSV)), f"{p.name} (labels)",
+                              width=520))
         elif image.dtype == np.uint16 or "depth" in p.stem.lower():
             parts.append(_Img(_EncodePng(_DepthPreview(image if image.ndim == 2 else image[..., 0])),
                               f"{p.name} (depth, near = bright)", width=520))
@@ -303,11 +308,12 @@ def _UltrasoundSection(run: Path, status: str) -> str:
         try:
             image = cv2.cvtColor(frames.Frame(i), cv2.COLOR_GRAY2BGR)
             overlays = []
-            if frames.mask_paths is not None:
-                overlays.append((frames.Mask(i), (0, 220, 0)))
             truth = truth_dir / frames.frame_paths[i].name
             if truth.is_file():
                 overlays.append((ReadGrey(truth, "true mask") > 127, (220, 0, 220)))
+            # The prediction drawn last, on top where the two outlines coincide.
+            if frames.mask_paths is not None:
+                overlays.append((frames.Mask(i), (0, 220, 0)))
             for mask, colour in overlays:
                 contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
                 cv2.drawContours(image, contours, -1, colour, 1)

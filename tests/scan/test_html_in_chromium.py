@@ -7,7 +7,7 @@ that cannot fail would show.
 
 import pytest
 from chromium_pages import ColourFraction, FindChromium, IiwaOrangeFraction, Screenshot, SkinFraction
-from conftest import RecordStationReplay
+from scan_replays import RecordStationReplay
 
 CHROMIUM = FindChromium()
 pytestmark = pytest.mark.skipif(
