@@ -52,3 +52,13 @@ def test_report_draws_its_figures(report_run, tmp_path, blank_page):
     grey = (abs(shot[..., 0].astype(int) - shot[..., 2]) < 4) & (shot[..., 1] < 200) & (shot[..., 1] > 30)
     assert grey.mean() > 0.02  # the ultrasound frames' speckle
     assert ColourFraction(blank_page, TAB_BLUE, tolerance=20) == 0.0 and SkinFraction(blank_page) == 0.0
+
+
+def test_screenshots_are_taken_offline(tmp_path):
+    # A remote image must fail to load under Screenshot's dead proxy (its onerror paints red),
+    # so the pages above drew without the network.
+    page = tmp_path / "remote.html"
+    page.write_text('<html><body><img src="https://example.org/x.png" '
+                    'onerror="document.body.style.background=\'rgb(255,0,0)\'"></body></html>\n')
+    shot = Screenshot(CHROMIUM, page, tmp_path / "remote.png", profile=tmp_path / "profile", size=(200, 200))
+    assert ColourFraction(shot, (255, 0, 0), tolerance=5) > 0.5
