@@ -191,9 +191,14 @@ class UltrasoundImageDrawer:
 
     ``Draw`` redraws the live quad (``LIVE_ULTRASOUND_PATH``) at most every ``live_period_s``
     and, every ``keyframe_period_s``, adds a quad under ``REPLAY_ULTRASOUND_PATH`` whose
-    ``visible`` property is recorded on from its time to the next keyframe's. Pass
-    ``live_only_paths=(LIVE_ULTRASOUND_PATH,)`` to WriteReplayHtml so the page shows only the
-    keyframes. Times are simulation seconds; a ``Draw`` earlier than the previous one is ignored.
+    ``visible`` property is recorded on from its time to the next keyframe's. Call
+    ``Finish(t_end)`` when the simulation ends, then ``WriteReplayHtml(...,
+    live_only_paths=(LIVE_ULTRASOUND_PATH,))`` so the page shows only the keyframes. Times are
+    simulation seconds; a ``Draw`` earlier than the previous one is ignored.
+
+    Why ``Finish``: Meshcat plays each object's track as its own looping clip as long as its last
+    key, so every keyframe's track must end with the recording, or an early one would loop (and
+    show) on its own period.
     """
 
     def __init__(self, meshcat: Meshcat, pixel_spacing_m, *, live_period_s: float = 1 / 15,
@@ -228,3 +233,12 @@ class UltrasoundImageDrawer:
             if self.keyframes > 0:
                 m.SetProperty(f"{REPLAY_ULTRASOUND_PATH}/{self.keyframes - 1:05d}", "visible", False, t)
             self.keyframes += 1
+
+    def Finish(self, t_end_s: float) -> None:
+        """Ends every keyframe's ``visible`` track at ``t_end_s`` (the recording's last time, s):
+        the last keyframe stays on, the others off."""
+        if not self._record:
+            return
+        t = max(float(t_end_s), self._t_last)
+        for k in range(self.keyframes):
+            self._meshcat.SetProperty(f"{REPLAY_ULTRASOUND_PATH}/{k:05d}", "visible", k == self.keyframes - 1, t)

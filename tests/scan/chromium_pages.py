@@ -15,12 +15,15 @@ def FindChromium() -> str | None:
 
 def Screenshot(chromium: str, page: Path, png: Path, *, profile: Path, size=(1280, 800)) -> np.ndarray:
     """Renders ``page`` (a local file) headless with software WebGL and returns the screenshot
-    (H, W, 3) BGR. ``--virtual-time-budget`` is not used: it never settles on Meshcat's render loop.
+    (H, W, 3) BGR. ``--virtual-time-budget`` lets the page run 5 s of virtual time before the
+    shot: Meshcat decodes textures (the ultrasound quads) asynchronously, and a shot at load time
+    shows them black. (It never settles on a live Meshcat server's page; the static pages finish.)
 
     Every network request goes to a proxy that is not there (port 9, loopback excluded from the
     bypass list), so a page that draws here draws offline."""
     command = [chromium, "--headless=new", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-               "--no-first-run", f"--user-data-dir={profile}", "--timeout=15000", f"--screenshot={png}",
+               "--no-first-run", f"--user-data-dir={profile}", "--timeout=15000", "--virtual-time-budget=5000",
+               f"--screenshot={png}",
                "--proxy-server=http://127.0.0.1:9", "--proxy-bypass-list=<-loopback>",
                f"--window-size={size[0]},{size[1]}", Path(page).resolve().as_uri()]
     done = subprocess.run(command, capture_output=True, text=True, timeout=90)

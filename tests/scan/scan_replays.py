@@ -41,6 +41,7 @@ def RecordStationReplay(path, *, draw_patient: bool = True, seconds: float = 0.3
         trace.Add(X_WI.translation())
     trace.Draw()
     simulator.AdvanceTo(max(seconds, simulator.get_context().get_time()))
+    drawer.Finish(simulator.get_context().get_time())
     if not draw_patient:
         meshcat.Delete("/drake/illustration/patient")
     replay.WriteReplayHtml(meshcat, path, live_only_paths=(meshcat_scene.LIVE_ULTRASOUND_PATH,))

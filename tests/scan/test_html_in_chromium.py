@@ -43,6 +43,39 @@ def test_replay_without_the_arm_fails_the_arm_check(tmp_path):
     assert SkinFraction(shot) < MIN_FRACTION / 2
 
 
+def test_ultrasound_quad_shows_the_image_the_right_way_round(tmp_path):
+    """A frame with a white band in its first rows (v = 0, next to the probe) and a mask near its
+    last columns, drawn at X_WI = identity and seen from above and behind -y (screen right = +x
+    of I, screen up = +y of I, the depth): the band must show at the bottom, the mask's outline
+    on the right, over the black rest."""
+    import numpy as np
+    from pydrake.geometry import Meshcat
+    from pydrake.math import RigidTransform
+
+    from drake_us.scan import meshcat_scene, replay
+
+    frame = np.zeros((256, 256), np.uint8)
+    frame[:40] = 255
+    mask = np.zeros((256, 256), np.uint8)
+    mask[120:170, 190:240] = 1
+    meshcat = Meshcat()
+    sx, sy = 0.15e-3, 0.176e-3
+    meshcat_scene.SetUltrasoundImage(meshcat, frame, RigidTransform(), [sx, sy], mask=mask,
+                                     path="/drake_us/ultrasound/test")
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    meshcat.SetCameraPose([128 * sx, -0.02, 0.09], [128 * sx, 128 * sy, 0.0])
+    page = replay.WriteReplayHtml(meshcat, tmp_path / "quad.html")
+    shot = Screenshot(CHROMIUM, page, tmp_path / "quad.png", profile=tmp_path / "profile", size=(600, 600))[40:]
+    white = np.argwhere(shot.min(axis=2) > 200)
+    black = np.argwhere(shot.max(axis=2) < 30)
+    green = np.argwhere((shot[..., 1] > 120) & (shot[..., 0] < 60) & (shot[..., 2] < 60))
+    assert len(white) > 2000 and len(black) > 10000 and len(green) > 50
+    # rows grow downwards, columns to the right
+    assert white[:, 0].mean() > black[:, 0].mean() + 30
+    assert green[:, 1].mean() > black[:, 1].mean() + 30
+
+
 def test_report_draws_its_figures(report_run, tmp_path, blank_page):
     # The whole page at once: a tall window instead of scrolling.
     shot = Screenshot(CHROMIUM, report_run / "report.html", tmp_path / "report.png",

@@ -54,6 +54,9 @@ def test_replay_shows_one_ultrasound_keyframe_at_a_time(station_replay):
         expected = [(0, k == 0)] + ([(math.floor(0.1 * k * fps), True)] if k else [])
         if k + 1 < drawer.keyframes:
             expected.append((math.floor(0.1 * (k + 1) * fps), False))
+        # Each track ends with the recording (0.3 s), or Meshcat would loop it on its own.
+        if expected[-1][0] < math.floor(0.3 * fps):
+            expected.append((math.floor(0.3 * fps), k == drawer.keyframes - 1))
         assert keys == expected
 
 
