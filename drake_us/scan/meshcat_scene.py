@@ -202,12 +202,15 @@ class UltrasoundImageDrawer:
     """
 
     def __init__(self, meshcat: Meshcat, pixel_spacing_m, *, live_period_s: float = 1 / 15,
-                 keyframe_period_s: float = 0.5, record: bool = True):
+                 keyframe_period_s: float = 0.5, keyframe_max_px: int = 128, record: bool = True):
         self._meshcat = meshcat
         self._spacing = tuple(float(s) for s in pixel_spacing_m)
         self._live_period_s = float(live_period_s)
         self._keyframe_period_s = float(keyframe_period_s)
         self._record = record
+        # Keyframe textures are shrunk to this many pixels on their longer side: each is inlined
+        # in the page (a 256 x 256 speckle frame costs about 340 kB there, 128 x 128 a quarter).
+        self._keyframe_max_px = int(keyframe_max_px)
         self._last_live_s = -np.inf
         self._last_key_s = -np.inf
         self._t_last = -np.inf
@@ -225,7 +228,8 @@ class UltrasoundImageDrawer:
             self._last_key_s = t
             m = self._meshcat
             path = f"{REPLAY_ULTRASOUND_PATH}/{self.keyframes:05d}"
-            m.SetObject(path, UltrasoundQuadMesh(UltrasoundTexture(frame, mask), self._spacing))
+            texture, spacing = self._KeyframeTexture(frame, mask)
+            m.SetObject(path, UltrasoundQuadMesh(texture, spacing))
             m.SetTransform(path, X_WI)
             # Hidden from the replay's start until its own time; the previous one hides then.
             m.SetProperty(path, "visible", False, 0.0)
@@ -233,6 +237,22 @@ class UltrasoundImageDrawer:
             if self.keyframes > 0:
                 m.SetProperty(f"{REPLAY_ULTRASOUND_PATH}/{self.keyframes - 1:05d}", "visible", False, t)
             self.keyframes += 1
+
+    def _KeyframeTexture(self, frame, mask) -> tuple[np.ndarray, tuple[float, float]]:
+        """The keyframe's texture, shrunk to ``keyframe_max_px`` (the outline drawn after
+        shrinking, so it stays one crisp pixel), and its pixel spacing (the quad keeps its size)."""
+        import cv2
+
+        frame = np.asarray(frame)
+        H, W = frame.shape[:2]
+        scale = self._keyframe_max_px / max(H, W)
+        if scale < 1:
+            size = (max(1, round(W * scale)), max(1, round(H * scale)))
+            frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
+            if mask is not None:
+                mask = cv2.resize((np.asarray(mask) > 0).astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.5
+        h, w = frame.shape[:2]
+        return UltrasoundTexture(frame, mask), (self._spacing[0] * W / w, self._spacing[1] * H / h)
 
     def Finish(self, t_end_s: float) -> None:
         """Ends every keyframe's ``visible`` track at ``t_end_s`` (the recording's last time, s):

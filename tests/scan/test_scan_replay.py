@@ -4,6 +4,7 @@ import base64
 import math
 import re
 
+import cv2
 import numpy as np
 import pytest
 
@@ -33,7 +34,11 @@ def test_replay_page_is_self_contained_and_animated(station_replay):
     for k in range(drawer.keyframes):
         (quad,) = [c for c in commands if f"{meshcat_scene.REPLAY_ULTRASOUND_PATH}/{k:05d}".encode() in c
                    and b"set_object" in c]
-        assert b"data:image/png;base64," in quad
+        # The texture shrunk to 128 px, the quad still the 256-pixel image's 38.4 mm x 45 mm.
+        png = re.search(rb"data:image/png;base64,([A-Za-z0-9+/=]+)", quad).group(1)
+        texture = cv2.imdecode(np.frombuffer(base64.b64decode(png), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert texture.shape == (128, 128, 3)
+        assert b"v 0.0384 0.045056 0" in quad
     assert not any(meshcat_scene.LIVE_ULTRASOUND_PATH.encode() in c for c in commands)
     assert any(meshcat_scene.CAMERA_CLOUD_PATH.encode() in c for c in commands)
     assert any(meshcat_scene.EXECUTED_PATH_PATH.encode() in c for c in commands)
