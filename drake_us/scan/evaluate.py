@@ -206,7 +206,8 @@ def RunEvaluation(volunteers, elbow_degs, out_dir, *, case_function: "str | Call
       jobs: parallel worker processes (spawned); 1 runs the cases one by one in this process.
       scheduler: a Dask scheduler address (``tcp://HOST:8786``) or a ``distributed.Client``;
         ``jobs`` is then ignored (the cluster's workers decide); ``scheduler_timeout_s`` bounds
-        the wait for it to answer.
+        the wait for it to answer. Workers write their run folders under ``out_dir`` as they see
+        it: on a cluster it must be a shared file system path.
       options: keyword arguments passed to every case.
       on_result: called with each case's entry as it finishes (progress).
     Returns the entries in case order (volunteer-major).
