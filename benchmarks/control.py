@@ -36,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog  # noqa: E402
+from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog  # noqa: E402
 from drake_us.control.force_sensor import IiwaJointTorqueSensor  # noqa: E402
 from drake_us.control.safety import SafetyConfig  # noqa: E402
 from drake_us.paths import DEFAULT_SCENARIO_FILE  # noqa: E402
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     safety = SafetyConfig(force_filter_s=0.02)
     figures = {"case": args.case}
     if args.case == "volunteer":
-        from drake_us.volunteer_scan import RegisterVolunteer, WidenWorkspaceToPath
+        from drake_us.scan.volunteer import RegisterVolunteer, WidenWorkspaceToPath
 
         work = Path(tempfile.mkdtemp(prefix="drake_us_control_"))
         case = RegisterVolunteer(args.id, args.elbow_deg, work / "patient")

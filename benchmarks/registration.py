@@ -17,7 +17,7 @@ Two kinds of target (``--target``):
   station's RGB-D camera (Drake's VTK renderer: occlusion, perspective, the camera frame; the
   Kinect-like depth noise model), joints detected from the depth image (the medial-axis detector,
   no truth), the arm surface extracted per segment, everything in the robot base B
-  (``drake_us.volunteer_scan.RegisterVolunteer``). Truth (``ours_*``): the skin straight above
+  (``drake_us.scan.volunteer.RegisterVolunteer``). Truth (``ours_*``): the skin straight above
   the centrelines, both taken from the atlas pipeline run on the volunteer's rasterised label
   volume (marching cubes, centreline extraction: ``PipelineTrajectory(...)["above"]``), which
   shares no code with the source path's generator. Beside it: the anatomy model's
@@ -53,7 +53,7 @@ from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
 from drake_us.registration.probe_poses import SnapToSurface
 from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
-from drake_us.volunteer_scan import PipelineTrajectory, RegisterVolunteer
+from drake_us.scan.volunteer import PipelineTrajectory, RegisterVolunteer
 
 SUBJECTS = ("V1", "V2", "V3", "V4", "V5", "V6")
 

@@ -15,7 +15,7 @@ registered onto the bent arm, and a force-controlled scan along it.
 5. The scan is planned (IK, toppra) and simulated with the hybrid impedance controller and the
    safety supervisor (motion), holding 5 N on an ideal force signal (the contact result).
 
-Steps 1-4 are ``drake_us.volunteer_scan.RegisterVolunteer``.
+Steps 1-4 are ``drake_us.scan.volunteer.RegisterVolunteer``.
 
 Prints one JSON line with the registration's cross-track error against the volunteer's true
 trajectory and the scan's force and tracking figures; writes force_log.csv and poses.csv.
@@ -54,15 +54,15 @@ def main(argv=None) -> int:
 
 
 def Run(args) -> dict:
-    from drake_us.control.evaluation import MeasureScan, SimulateScan, WriteForceLog
+    from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
     from drake_us.control.safety import SafetyConfig
     from drake_us.paths import DEFAULT_SCENARIO_FILE
     from drake_us.planning.path import PosesFromArray
     from drake_us.planning.scan_plan import PlanScan, ScanConfig
     from drake_us.registration.evaluation import CrossTrack
-    from drake_us.scan_diagram import MakeScanDiagram
+    from drake_us.scan.diagram import MakeScanDiagram
     from drake_us.scenario import LoadScenario
-    from drake_us.volunteer_scan import RegisterVolunteer, WidenWorkspaceToPath
+    from drake_us.scan.volunteer import RegisterVolunteer, WidenWorkspaceToPath
 
     # Absolute: scenario paths that are relative are taken from the scenario file's folder.
     out = (Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="drake_us_scan_"))).resolve()
