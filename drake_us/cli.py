@@ -20,6 +20,7 @@ _COMMAND_MODULES = (
     "drake_us.perception.commands",
     "drake_us.registration.commands",
     "drake_us.scan.commands",
+    "drake_us.scan.evaluate_command",
     "drake_us.imaging.commands",
     "drake_us.segmentation.commands",
     "drake_us.reconstruction.commands",

@@ -125,6 +125,23 @@ class FrameFolderWriter:
             self._WriteCsv()
         return index
 
+    def IndexAt(self, t: float) -> int | None:
+        """Index of the frame taken at time ``t`` (s; within 1 us), or None."""
+        for row in reversed(self._rows):
+            if abs(row[1] - t) <= 1e-6:
+                return int(row[0])
+            if row[1] < t - 1e-6:
+                break
+        return None
+
+    def WriteMask(self, index: int, mask: np.ndarray) -> None:
+        """(Re)writes masks/ of frame ``index`` (a mask that comes after its frame)."""
+        shape = (self.geometry.height_px, self.geometry.width_px)
+        if mask.shape != shape:
+            raise DrakeUsError(f"a masks image must be {shape}, got {mask.shape}.")
+        (self.out_dir / "masks").mkdir(exist_ok=True)
+        cv2.imwrite(str(self.out_dir / "masks" / FrameName(index)), np.where(mask > 0, 255, 0).astype(np.uint8))
+
     def _WriteCsv(self) -> None:
         tmp = self.out_dir / "frames.csv.tmp"
         with open(tmp, "w", newline="") as f:

@@ -44,6 +44,8 @@ class HeldFrame:
     t_s: float = -1.0
     X_BP: RigidTransform = dataclasses.field(default_factory=RigidTransform)
     count: int = 0
+    # An asynchronous source's frame in the making: (t_s, X_BP, X_AP, force_N, seed).
+    pending: tuple | None = None
 
 
 def _ToImage(array: np.ndarray) -> ImageGrey8U:
@@ -140,30 +142,66 @@ class SimulatedUltrasoundSource(_FrameSourceBase):
     with ``X_AP = X_BA^-1 X_BP``; the frame number seeds its electronic noise, so runs repeat.
     """
 
-    def __init__(self, simulator, X_BA: RigidTransform = RigidTransform()):
+    def __init__(self, simulator, X_BA: RigidTransform = RigidTransform(), *,
+                 asynchronous: bool = False):
         super().__init__(simulator.W, simulator.H, 1.0 / simulator.config.image.frame_rate_Hz)
         self._sim = simulator
         self._X_BA = X_BA
+        self._async = asynchronous
+        self._jobs = {}
+        self._executor = None
         self._pose_in = self.DeclareAbstractInputPort("X_BP", AbstractValue.Make(RigidTransform()))
         self._arm_in = self.DeclareAbstractInputPort("X_BA", AbstractValue.Make(RigidTransform()))
         self._force_in = self.DeclareVectorInputPort("force_N", 1)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period_s, 0.0, self._Acquire)
 
+    def _Simulate(self, X_AP, force, seed):
+        try:
+            frame = self._sim.Simulate(X_AP, force_N=force, noise_seed=seed)
+            return frame.image, np.where(frame.mask, 255, 0).astype(np.uint8), ""
+        except DrakeUsError as e:
+            # A pose the simulator refuses (NaN from a diverging plant) shows as a black frame.
+            return self._blank, self._blank, str(e)
+
+    @staticmethod
+    def _Key(job) -> tuple:
+        t, _, X_AP, force, seed = job
+        return (t, seed, force, X_AP.GetAsMatrix34().tobytes())
+
     def _Acquire(self, context, state):
         X_BP = self._pose_in.Eval(context)
         X_BA = self._arm_in.Eval(context) if self._arm_in.HasValue(context) else self._X_BA
         force = float(self._force_in.Eval(context)[0]) if self._force_in.HasValue(context) else None
+        force = None if force is None else max(0.0, force)
         held = self._Held(context)
-        try:
-            frame = self._sim.Simulate(X_BA.inverse() @ X_BP, force_N=None if force is None else max(0.0, force),
-                                       noise_seed=held.count)
-            image, mask = frame.image, np.where(frame.mask, 255, 0).astype(np.uint8)
-        except DrakeUsError as e:
-            # A pose the simulator refuses (NaN from a diverging plant) shows as a black frame.
-            _log.warning("ultrasound frame at t = %.3f s is black: %s", context.get_time(), e)
-            image, mask = self._blank, self._blank
-        state.get_mutable_abstract_state(self._state).set_value(
-            HeldFrame(image, mask, context.get_time(), X_BP, held.count + 1))
+        # The frame number seeds the electronic noise (asynchronously, the frame in the making
+        # already has the next number).
+        seed = held.pending[4] + 1 if held.pending is not None else held.count
+        job = (context.get_time(), X_BP, X_BA.inverse() @ X_BP, force, seed)
+        if not self._async:
+            image, mask, why = self._Simulate(*job[2:])
+            out = HeldFrame(image, mask, job[0], X_BP, held.count + 1)
+        else:
+            # The frame of the previous period comes out now (one period of latency, as a real
+            # scanner's); this period's is simulated on a worker thread meanwhile (the kernels
+            # release the GIL), so the imaging runs beside the plant. The worker only computes a
+            # pure function of the job's inputs: a missing result (a restored context) is
+            # simply computed here, so runs repeat exactly.
+            image, mask, why = held.image, held.mask, ""
+            t_frame, X_frame, count = held.t_s, held.X_BP, held.count
+            if held.pending is not None:
+                future = self._jobs.pop(self._Key(held.pending), None)
+                image, mask, why = future.result() if future is not None else self._Simulate(*held.pending[2:])
+                t_frame, X_frame, count = held.pending[0], held.pending[1], held.count + 1
+            if self._executor is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._executor = ThreadPoolExecutor(1, thread_name_prefix="ultrasound")
+            self._jobs = {self._Key(job): self._executor.submit(self._Simulate, *job[2:])}
+            out = HeldFrame(image, mask, t_frame, X_frame, count, pending=job)
+        if why:
+            _log.warning("ultrasound frame at t = %.3f s is black: %s", out.t_s, why)
+        state.get_mutable_abstract_state(self._state).set_value(out)
         return EventStatus.Succeeded()
 
 
@@ -301,11 +339,15 @@ class FrameFolderRecorder(LeafSystem):
         - ultrasound.X_BP
         - ultrasound.mask (optional)
         - ultrasound.mask_truth (optional)
+        - ultrasound.mask_timestamp (optional)
 
     ``ultrasound.mask``: abstract ImageGrey8U, or with ``mask_is_array`` an (H, W) numpy mask (the
     ArterySegmenter's), to write to masks/; ``ultrasound.mask_truth``: the simulator's mask, to masks_truth/. Connect
     them so that they belong to the frame on ``ultrasound.image`` when the recorder runs (its
-    events fall at ``offset_s`` into each period).
+    events fall at ``offset_s`` into each period), or give ``ultrasound.mask_timestamp`` (1,) the
+    time of the frame ``ultrasound.mask`` belongs to (an asynchronous segmenter's masks come
+    later than their frames): every frame is then written with an empty mask, rewritten when its
+    own arrives, so each frame has one.
     A frame is written when the timestamp moves on (checked by a publish event every ``period_s``,
     so run it at least as often as the source's frame rate); ``frames.csv`` is
     kept current every 30 frames and at ``Close()``, so an interrupted scan keeps a readable folder.
@@ -324,23 +366,35 @@ class FrameFolderRecorder(LeafSystem):
         mask_model = np.zeros((0, 0), bool) if mask_is_array else blank
         self._mask_in = self.DeclareAbstractInputPort("ultrasound.mask", AbstractValue.Make(mask_model))
         self._truth_in = self.DeclareAbstractInputPort("ultrasound.mask_truth", AbstractValue.Make(blank))
+        self._mask_time_in = self.DeclareVectorInputPort("ultrasound.mask_timestamp", 1)
+        self._blank = np.zeros((geometry.height_px, geometry.width_px), np.uint8)
+        self._last_mask_index = None
         self.DeclarePeriodicPublishEvent(period_s, 0.5 * period_s if offset_s is None else offset_s,
                                          self._Record)
 
     def _Record(self, context):
         # A sink like Drake's loggers: the folder is its output; the last written time is the
         # writer's own record, not simulation state.
+        wrote = False
+        late_masks = self._mask_time_in.HasValue(context)
         t = float(self._time_in.Eval(context)[0])
-        if t < 0 or (self.writer.count and t <= self.writer.last_time_s):
-            return EventStatus.DidNothing()
-        image = self._image_in.Eval(context).data[:, :, 0]
-        mask = truth = None
-        if self._with_masks and self._mask_in.HasValue(context):
-            mask = _MaskArray(self._mask_in.Eval(context), image.shape)
-        if self._with_masks and self._truth_in.HasValue(context):
-            truth = _MaskArray(self._truth_in.Eval(context), image.shape)
-        self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask, mask_truth=truth)
-        return EventStatus.Succeeded()
+        if t >= 0 and not (self.writer.count and t <= self.writer.last_time_s):
+            image = self._image_in.Eval(context).data[:, :, 0]
+            mask = truth = None
+            if self._with_masks and self._mask_in.HasValue(context):
+                mask = self._blank if late_masks else _MaskArray(self._mask_in.Eval(context), image.shape)
+            if self._with_masks and self._truth_in.HasValue(context):
+                truth = _MaskArray(self._truth_in.Eval(context), image.shape)
+            self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask, mask_truth=truth)
+            wrote = True
+        if late_masks and self._with_masks and self._mask_in.HasValue(context):
+            t_mask = float(self._mask_time_in.Eval(context)[0])
+            index = self.writer.IndexAt(t_mask) if np.isfinite(t_mask) and t_mask >= 0 else None
+            if index is not None and index != self._last_mask_index:
+                self.writer.WriteMask(index, _MaskArray(self._mask_in.Eval(context), self._blank.shape))
+                self._last_mask_index = index
+                wrote = True
+        return EventStatus.Succeeded() if wrote else EventStatus.DidNothing()
 
     def Close(self):
         return self.writer.Close()

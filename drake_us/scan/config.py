@@ -34,9 +34,11 @@ def _PipelineSafety() -> SafetyConfig:
 
 
 def _PipelineCentering() -> CenteringConfig:
-    # The segmenter reads each frame a third of a period after it is taken (ArterySegmenter
-    # offset_s), so the centering sees it one frame later, not two.
-    return CenteringConfig(image_latency_frames=1)
+    # Frames between an image's acquisition and the centering update that reads its mask: the
+    # simulated scanner outputs each frame one period after it is taken, the segmenter's
+    # result for it comes one period after that (both run on worker threads beside the plant),
+    # and the centering reads it at its next update.
+    return CenteringConfig(image_latency_frames=3)
 
 
 @dataclasses.dataclass

@@ -65,6 +65,8 @@ class ScanPipeline:
     centering: LeafSystem
     recorder: LeafSystem
     watchdog: LeafSystem
+    # The Meshcat layers of the scan (None without Meshcat).
+    drawer: LeafSystem | None = None
 
 
 class FrameWatchdog(LeafSystem):
@@ -291,7 +293,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     period = 1.0 / c.ultrasound.image.frame_rate_Hz
     probe_pose = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
     builder.Connect(station.GetOutputPort("body_poses"), probe_pose.get_input_port())
-    ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA))
+    ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA, asynchronous=True))
     builder.Connect(probe_pose.get_output_port(), ultrasound.GetInputPort("X_BP"))
     builder.Connect(loop.controller.GetOutputPort("measured_force"), ultrasound.GetInputPort("force_N"))
     frames = {name: ultrasound.GetOutputPort(name) for name in
@@ -313,7 +315,8 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     # Tracking and centering.
     checkpoint = Path(c.segmentation_checkpoint) if c.segmentation_checkpoint else ShippedCheckpoint(c.segmentation_model)
     segmenter = builder.AddSystem(ArterySegmenter(Segmenter.FromCheckpoint(checkpoint, model=c.segmentation_model),
-                                                  period_s=period, offset_s=period / 3))
+                                                  period_s=period, offset_s=period / 3,
+                                                  asynchronous=True))
     builder.Connect(frames["ultrasound.image"], segmenter.GetInputPort("ultrasound.image"))
     builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
     centering = builder.AddSystem(CenteringSystem(c.centering, simulator.X_PI, simulator.W, simulator.sx,
@@ -339,6 +342,18 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
         builder.Connect(frames[name], recorder.GetInputPort(name))
     builder.Connect(segmenter.GetOutputPort("mask"), recorder.GetInputPort("ultrasound.mask"))
     builder.Connect(frames["ultrasound.mask"], recorder.GetInputPort("ultrasound.mask_truth"))
+    builder.Connect(segmenter.GetOutputPort("mask_timestamp"), recorder.GetInputPort("ultrasound.mask_timestamp"))
+
+    drawer = None
+    if meshcat is not None:
+        drawer = builder.AddSystem(ScanSceneDrawer(meshcat, simulator.X_PI, (simulator.sx, simulator.sy)))
+        builder.Connect(perception.GetOutputPort("target_cloud"), drawer.GetInputPort("target_cloud"))
+        builder.Connect(planner.GetOutputPort("plan"), drawer.GetInputPort("plan"))
+        builder.Connect(probe_pose.get_output_port(), drawer.GetInputPort("X_WP"))
+        for name in ("ultrasound.image", "ultrasound.X_BP", "ultrasound.timestamp"):
+            builder.Connect(frames[name], drawer.GetInputPort(name))
+        builder.Connect(segmenter.GetOutputPort("centroid"), drawer.GetInputPort("centroid"))
+        builder.Connect(segmenter.GetOutputPort("visible"), drawer.GetInputPort("visible"))
 
     loop.ExportAndLog(builder)
     diagram = builder.Build()
@@ -347,7 +362,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     return ScanPipeline(diagram=diagram, loop=loop, camera=camera, perception=perception,
                         registration=registration, planner=planner, ultrasound=ultrasound,
                         segmenter=segmenter, centering=centering, recorder=recorder,
-                        watchdog=watchdog)
+                        watchdog=watchdog, drawer=drawer)
 
 
 class _LookTrigger(LeafSystem):
@@ -369,3 +384,88 @@ class _ConstantAbstract(LeafSystem):
         self._value = value
         self.DeclareAbstractOutputPort("value", lambda: AbstractValue.Make(value),
                                        lambda c, o: o.set_value(self._value))
+
+
+class ScanSceneDrawer(LeafSystem):
+    """Draws the scan's own layers in Meshcat beside the station (drake_us.scan.meshcat_scene):
+    the camera's arm cloud and the planned probe path once they exist, the executed probe path,
+    the live ultrasound image under the probe and the growing vessel (the tracked artery's
+    centre in 3D, frame by frame).
+
+    .. pydrake_system::
+
+        name: ScanSceneDrawer
+        input_ports:
+        - target_cloud
+        - plan
+        - X_WP
+        - ultrasound.image
+        - ultrasound.X_BP
+        - ultrasound.timestamp
+        - centroid
+        - visible
+
+    A sink: a publish event every ``period_s`` draws what changed (what was drawn is the
+    drawer's own record, as a visualizer's is; the simulation state is untouched). Call
+    ``Finish(t)`` when the simulation ends, before writing the replay page.
+    """
+
+    def __init__(self, meshcat, X_PI: RigidTransform, pixel_spacing_m, *, period_s: float = 1 / 15):
+        super().__init__()
+        from pydrake.systems.sensors import ImageGrey8U
+
+        from drake_us.scan import meshcat_scene as scene
+
+        self._scene = scene
+        self._meshcat = meshcat
+        self._X_PI = X_PI
+        self._sx, self._sy = (float(v) for v in pixel_spacing_m)
+        self._cloud_in = self.DeclareAbstractInputPort("target_cloud", AbstractValue.Make(np.zeros((0, 3))))
+        self._plan_in = self.DeclareAbstractInputPort("plan", AbstractValue.Make(None))
+        self._tip_in = self.DeclareAbstractInputPort("X_WP", AbstractValue.Make(RigidTransform()))
+        self._image_in = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(ImageGrey8U()))
+        self._pose_in = self.DeclareAbstractInputPort("ultrasound.X_BP", AbstractValue.Make(RigidTransform()))
+        self._time_in = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
+        self._centroid_in = self.DeclareVectorInputPort("centroid", 2)
+        self._visible_in = self.DeclareVectorInputPort("visible", 1)
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._Draw)
+        self._executed = scene.ExecutedPathTrace(meshcat)
+        self._vessel = scene.ExecutedPathTrace(meshcat, path=f"{scene.ROOT_PATH}/vessel",
+                                               rgba=scene.Rgba(0.85, 0.0, 0.0, 1.0), min_step_m=1e-3,
+                                               redraw_every=10, line_width=6.0)
+        self._images = scene.UltrasoundImageDrawer(meshcat, (self._sx, self._sy), live_period_s=period_s)
+        self._drawn_cloud = self._drawn_plan = False
+        self._last_image_t = -1.0
+
+    def _Draw(self, context):
+        scene, t = self._scene, context.get_time()
+        if not self._drawn_cloud and t > 0.0:
+            try:
+                cloud = np.asarray(self._cloud_in.Eval(context))
+            except DrakeUsError:
+                cloud = np.zeros((0, 3))
+            if len(cloud):
+                scene.DrawPointCloud(self._meshcat, cloud)
+            self._drawn_cloud = True
+        if not self._drawn_plan:
+            plan = self._plan_in.Eval(context)
+            if plan is not None:
+                times = np.linspace(0.0, plan.scan.duration, 400)
+                scene.DrawPath(self._meshcat, np.array([plan.scan.poses.GetPose(s).translation() for s in times]))
+                self._drawn_plan = True
+        self._executed.Add(self._tip_in.Eval(context).translation())
+        stamp = float(self._time_in.Eval(context)[0])
+        if stamp > self._last_image_t:
+            self._last_image_t = stamp
+            frame = np.array(self._image_in.Eval(context).data[:, :, 0])
+            X_WI = self._pose_in.Eval(context) @ self._X_PI
+            self._images.Draw(t, frame, X_WI)
+            if self._visible_in.Eval(context)[0] > 0.5:
+                u, v = self._centroid_in.Eval(context)
+                self._vessel.Add(X_WI @ np.array([(u + 0.5) * self._sx, (v + 0.5) * self._sy, 0.0]))
+        return EventStatus.Succeeded()
+
+    def Finish(self, t_end_s: float) -> None:
+        self._executed.Draw()
+        self._vessel.Draw()
+        self._images.Finish(t_end_s)

@@ -111,6 +111,7 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     from drake_us.scan.pipeline import MakeScanPipeline, MakeSimulatedPatient
     from drake_us.scenario import LoadScenario
 
+    _OneThreadPerWorker()
     config = dataclasses.replace(config) if config is not None else ScanPipelineConfig()
     config.volunteer, config.elbow_deg = volunteer, float(elbow_deg)
     if volunteer not in SUBJECT_IDS:
@@ -210,30 +211,44 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     report["status"] = status
     report.update(_Figures(config, scenario, patient, pipe, context, out, wall, np.array(clock)))
     if recording is not None:
-        _StopReplay(meshcat, out / "replay.html")
+        _StopReplay(meshcat, pipe, context.get_time(), out / "replay.html")
+    elif pipe.drawer is not None:
+        pipe.drawer.Finish(context.get_time())
     _WriteReport(out, report)
     return report
 
 
-def _StartReplay(meshcat):
+def _OneThreadPerWorker() -> None:
+    """The scan runs the plant on the main thread and the imaging and the segmentation on one
+    worker thread each; intra-op thread pools of their own (torch, numba) would only fight over
+    the same cores."""
+    import torch
+
+    torch.set_num_threads(1)
     try:
-        from drake_us.scan.replay import StartReplayRecording
-    except ImportError:
-        meshcat.StartRecording()
-        return True
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):
+        pass
+
+
+def _StartReplay(meshcat):
+    from drake_us.scan.meshcat_scene import SetScanView
+    from drake_us.scan.replay import StartReplayRecording
+
+    SetScanView(meshcat)
     StartReplayRecording(meshcat)
     return True
 
 
-def _StopReplay(meshcat, path: Path) -> None:
-    try:
-        from drake_us.scan.replay import WriteReplayHtml
-    except ImportError:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        path.write_text(meshcat.StaticHtml())
-        return
-    WriteReplayHtml(meshcat, path)
+def _StopReplay(meshcat, pipe, t_end_s: float, path: Path) -> None:
+    from drake_us.scan.meshcat_scene import LIVE_ULTRASOUND_PATH
+    from drake_us.scan.replay import WriteReplayHtml
+
+    if pipe.drawer is not None:
+        pipe.drawer.Finish(t_end_s)
+    WriteReplayHtml(meshcat, path, live_only_paths=(LIVE_ULTRASOUND_PATH,))
 
 
 def _SaveCamera(pipe, camera_context, folder: Path) -> None:

@@ -35,6 +35,8 @@ class SegmenterState:
     message: str = "no frame yet"
     # Timestamp of the frame segmented last (with the timestamp input connected), s.
     frame_t_s: float = float("-inf")
+    # Asynchronously: the frame on the worker, (timestamp, frame (H, W) uint8).
+    pending: tuple | None = None
 
 
 def _AsArray(frame):
@@ -60,6 +62,7 @@ class ArterySegmenter(LeafSystem):
         - mask
         - centroid
         - visible
+        - mask_timestamp
 
     ``ultrasound.image``: abstract, the B-mode frame as a pydrake ``ImageGrey8U`` (what the
     sources of drake_us.imaging.systems output), or with ``numpy_input=True`` a numpy (H, W)
@@ -70,13 +73,19 @@ class ArterySegmenter(LeafSystem):
     state. ``mask``: abstract (H, W) bool of the tracked artery; ``centroid``: (2,) column, row of
     the tracked component, px (NaN when not visible); ``visible``: (1,) 1 when it is. A frame of
     the wrong type, dtype or channel count, or a blank frame, gives visible 0 and a logged reason,
-    never a crash.
+    never a crash. ``mask_timestamp``: (1,) the timestamp of the frame the outputs belong to.
+    ``asynchronous`` (needs ``ultrasound.timestamp``): each new frame is segmented on a worker
+    thread while the simulation runs on; its result comes out one period later (the track still
+    goes frame by frame: each frame's network call gets the previous frame's result).
     """
 
     def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
-                 numpy_input: bool = False, offset_s: float = 0.0):
+                 numpy_input: bool = False, offset_s: float = 0.0, asynchronous: bool = False):
         super().__init__()
         self._segmenter = segmenter
+        self._async = asynchronous
+        self._jobs = {}
+        self._executor = None
         self._gate_px = gate_px
         model = np.zeros((0, 0), np.uint8) if numpy_input else ImageGrey8U()
         self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
@@ -90,6 +99,9 @@ class ArterySegmenter(LeafSystem):
                                                            prerequisites_of_calc=ticket)
         self._visible_port = self.DeclareVectorOutputPort("visible", 1, self._CalcVisible,
                                                           prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("mask_timestamp", 1,
+                                     lambda c, o: o.SetAtIndex(0, self._State(c).frame_t_s),
+                                     prerequisites_of_calc=ticket)
 
     def _State(self, context) -> SegmenterState:
         return context.get_abstract_state(self._state_index).get_value()
@@ -99,31 +111,87 @@ class ArterySegmenter(LeafSystem):
         stamp = None
         if self._time_port.HasValue(context):
             stamp = float(self._time_port.Eval(context)[0])
-            if stamp <= old.frame_t_s:
-                return EventStatus.DidNothing()
+        if self._async:
+            return self._SegmentAsync(context, state, old, stamp)
+        if stamp is not None and stamp <= old.frame_t_s:
+            return EventStatus.DidNothing()
         new = SegmenterState(track=old.track, centroid=np.full(2, np.nan),
                              frame_t_s=stamp if stamp is not None else old.frame_t_s)
         if not self._image_port.HasValue(context):
             new.message = "no image connected"
         else:
-            try:
-                frame = _AsArray(self._image_port.Eval(context))
-                if frame.size and frame.ndim == 2 and frame.dtype == np.uint8 and frame.std() < BLANK_STD:
-                    new.message = "blank frame"
-                    new.mask = np.zeros(frame.shape, bool)
-                else:
-                    mask, new.track = self._segmenter.Step(frame, old.track)
-                    uv = TrackComponent(mask, old.centroid, self._gate_px)
-                    new.mask = mask
-                    if uv is not None:
-                        new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
-                    else:
-                        new.message = "no artery in the frame"
-            except DrakeUsError as e:
-                new.message = str(e)
+            frame, why = self._ReadFrame(context)
+            if frame is None:
+                new.message = why
+                if why == "blank frame":
+                    new.mask = np.zeros(_AsArray(self._image_port.Eval(context)).shape, bool)
+            else:
+                self._Finish(new, old, *self._segmenter.Step(frame, old.track))
+        self._Store(context, state, old, new)
+        return EventStatus.Succeeded()
+
+    def _ReadFrame(self, context):
+        """(frame (H, W) uint8, "") or (None, why not)."""
+        try:
+            frame = _AsArray(self._image_port.Eval(context))
+            if frame.size and frame.ndim == 2 and frame.dtype == np.uint8 and frame.std() < BLANK_STD:
+                return None, "blank frame"
+            from drake_us.segmentation.segmenter import CheckFrame
+
+            return CheckFrame(frame), ""
+        except DrakeUsError as e:
+            return None, str(e)
+
+    def _Finish(self, new: SegmenterState, old: SegmenterState, mask, track) -> None:
+        new.mask, new.track = mask, track
+        uv = TrackComponent(mask, old.centroid, self._gate_px)
+        if uv is not None:
+            new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
+        else:
+            new.message = "no artery in the frame"
+
+    def _Store(self, context, state, old, new) -> None:
         if new.message and new.message != old.message:
             _log.info("t=%.3f s: %s", context.get_time(), new.message)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
+
+    @staticmethod
+    def _Key(stamp, frame, track) -> tuple:
+        prior = track.frame.tobytes() if track is not None and track.frame is not None else b""
+        return (stamp, hash(frame.tobytes()), hash(prior))
+
+    def _SegmentAsync(self, context, state, old: SegmenterState, stamp):
+        if stamp is None:
+            raise DrakeUsError("an asynchronous ArterySegmenter needs ultrasound.timestamp")
+        newest = old.pending[0] if old.pending is not None else old.frame_t_s
+        if old.pending is None and stamp <= newest:
+            return EventStatus.DidNothing()
+        new = SegmenterState(track=old.track, centroid=np.full(2, np.nan), mask=old.mask,
+                             frame_t_s=old.frame_t_s, message=old.message)
+        if old.pending is not None:
+            # The frame sent to the worker last period: its result becomes the outputs.
+            t_frame, frame = old.pending
+            future = self._jobs.pop(self._Key(t_frame, frame, old.track), None)
+            mask, track = future.result() if future is not None else self._segmenter.Step(frame, old.track)
+            new.frame_t_s = t_frame
+            self._Finish(new, old, mask, track)
+        if stamp > newest and self._image_port.HasValue(context):
+            frame, why = self._ReadFrame(context)
+            if frame is None:
+                # Nothing to segment: the outputs say so at once (a blank frame is not queued).
+                new.frame_t_s, new.visible, new.centroid, new.message = stamp, False, np.full(2, np.nan), why
+                if why == "blank frame":
+                    new.mask = np.zeros(frame.shape if frame is not None else
+                                        _AsArray(self._image_port.Eval(context)).shape, bool)
+            else:
+                if self._executor is None:
+                    from concurrent.futures import ThreadPoolExecutor
+
+                    self._executor = ThreadPoolExecutor(1, thread_name_prefix="segmenter")
+                self._jobs = {self._Key(stamp, frame, new.track):
+                              self._executor.submit(self._segmenter.Step, frame, new.track)}
+                new.pending = (stamp, frame)
+        self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
     def _CalcMask(self, context, output):

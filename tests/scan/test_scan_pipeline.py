@@ -1,0 +1,136 @@
+"""The autonomous scan's Diagram on a volunteer: faults that must never move the robot (default
+suite) and the whole scan with its faults (slow)."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drake_us.planning.command import Phase
+
+
+def _Run(tmp_path, **faults_and_limits):
+    from drake_us.scan.config import ScanPipelineConfig
+    from drake_us.scan.run import RunScanCase
+
+    config = ScanPipelineConfig()
+    for key, value in faults_and_limits.items():
+        if hasattr(config.faults, key):
+            setattr(config.faults, key, value)
+        else:
+            setattr(config, key, value)
+    report = RunScanCase("V1", 140.0, tmp_path / "run", config=config, progress=False)
+    return report, tmp_path / "run"
+
+
+def _ForceLog(run):
+    rows = np.genfromtxt(run / "force_log.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    return rows
+
+
+@pytest.mark.parametrize("fault, expected", [
+    ("registration_fails", "registration failed"),
+    ("camera_missing", "registration failed"),
+])
+def test_a_failed_look_or_registration_never_moves_the_robot(tmp_path, fault, expected):
+    report, run = _Run(tmp_path, **{fault: True})
+    assert report["status"].startswith(expected), report["status"]
+    assert report["robot_moved"] is False
+    log = _ForceLog(run)
+    assert set(log["phase"]) == {"wait"}
+    assert np.all(np.abs(log["force_N"]) < 1e-6)
+    saved = json.loads((run / "report.json").read_text())
+    assert saved["status"] == report["status"]
+    assert (run / "config.yaml").is_file() and (run / "camera" / "color.png").is_file()
+
+
+def test_an_unreachable_plan_is_refused_before_anything_moves(tmp_path):
+    # A target force above the safety limit: the planner refuses; the robot holds at home.
+    from drake_us.scan.config import ScanPipelineConfig
+    from drake_us.scan.run import RunScanCase
+
+    config = ScanPipelineConfig()
+    config.safety.force_limit_N = 4.0
+    report = RunScanCase("V1", 140.0, tmp_path / "run", config=config, progress=False)
+    assert report["status"].startswith("planning refused"), report["status"]
+    assert "force" in report["status"]
+    assert report["robot_moved"] is False
+
+
+@pytest.mark.slow
+def test_the_default_scan_completes_and_measures_the_artery(tmp_path):
+    report, run = _Run(tmp_path)
+    assert report["status"] == "completed", report
+    assert report["cross_track_mean_mm"] <= 2.0 and report["cross_track_max_mm"] <= 5.0
+    assert report["force_rms_N"] <= 0.5
+    assert report["visible_fraction"] >= 0.95
+    assert report["radius_error_mean_mm"] <= 0.06 and report["radius_error_max_mm"] <= 0.13
+    for name in ("config.yaml", "camera/color.png", "registration/poses.csv", "ultrasound/frames.csv",
+                 "ultrasound/image.json", "ultrasound/X_PI.yaml", "force_log.csv",
+                 "reconstruction/report.json", "report.json", "report.html"):
+        assert (run / name).is_file(), name
+    frames = sorted((run / "ultrasound" / "frames").glob("*.png"))
+    assert len(frames) == len(sorted((run / "ultrasound" / "masks").glob("*.png")))
+    assert len(frames) == len(sorted((run / "ultrasound" / "masks_truth").glob("*.png")))
+
+
+@pytest.mark.slow
+def test_frames_that_stop_for_half_a_second_hold_the_scan_then_it_goes_on(tmp_path):
+    report, run = _Run(tmp_path, ultrasound_drop_start_s=4.0, ultrasound_drop_s=0.5)
+    assert report["status"] == "completed", report
+    log = _ForceLog(run)
+    scan = log["phase"] == "scan"
+    t = log["t"][scan]
+    # The path's clock stood still while the frames were missing: the scan took longer by about
+    # the drop (less the watchdog's timeout before it noticed).
+    from drake_us.scan.config import ScanPipelineConfig
+
+    timeout = ScanPipelineConfig().frame_timeout_s
+    reference = json.loads((run / "report.json").read_text())
+    assert t[-1] - t[0] > 0.5 - timeout - 0.05 + _PlannedScanSeconds(run) - 0.05
+    # Pressing the whole time, never near the limit.
+    assert np.max(log["true_force_N"][scan]) < 10.0 and np.min(log["true_force_N"][scan]) > 2.0
+    # No frame was recorded inside the gap: the folder keeps the real acquisition times.
+    times = np.genfromtxt(run / "ultrasound" / "frames.csv", delimiter=",", names=True)["t"]
+    assert np.max(np.diff(times)) >= 0.45
+    assert reference["visible_fraction"] >= 0.95
+
+
+def _PlannedScanSeconds(run) -> float:
+    log = _ForceLog(run)
+    return float(np.count_nonzero(log["phase"] == "scan")) * 0.001 - 0.5
+
+
+@pytest.mark.slow
+def test_ctrl_c_mid_scan_lifts_off_stops_and_keeps_the_recording(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "drake_us.cli", "scan", "--volunteer", "V1",
+                             "--out", str(run), "--no-replay"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Wait until the scan phase shows on the progress line, plus a few seconds of scanning.
+    buffer, start = "", time.time()
+    while time.time() - start < 900:
+        chunk = proc.stderr.read(200)
+        if not chunk:
+            break
+        buffer += chunk
+        if "scan     " in buffer.split("\r")[-1] or buffer.count(": scan ") > 8:
+            break
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 3, err[-2000:]
+    report = json.loads((run / "report.json").read_text())
+    assert report["status"] == "stopped by the operator"
+    log = _ForceLog(run)
+    # It lifted off: the last second has no contact, and it never went home through the arm.
+    last = log["t"] > log["t"][-1] - 0.5
+    assert np.all(log["true_force_N"][last] < 0.05)
+    assert "home" not in set(log["phase"])
+    from drake_us.imaging.frame_folder import LoadFrameFolder
+
+    folder = LoadFrameFolder(run / "ultrasound", require_masks=True)
+    assert len(folder.t_s) > 30
