@@ -36,10 +36,12 @@ $(STAMP): $(BIN)/python pyproject.toml | system-deps
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# The main job, end to end in simulation: volunteer V3 (elbow 140 deg) seen by the camera, the
-# atlas trajectory registered onto the bent arm, a 5 N force-controlled scan along it.
+# The main job, end to end in simulation (`drake-us scan --volunteer`): volunteer V1 (elbow
+# 140 deg) seen by the camera, the atlas registered onto the bent arm, the 5 N scan along the
+# radial artery with the OF-UNet keeping it centred, the vessel reconstructed against the truth;
+# the run folder out/demo (report.html, replay.html) is what to open.
 demo: $(STAMP)
-	$(BIN)/python examples/atlas_to_scan.py --id V3 --elbow-deg 140 --out out/demo
+	$(BIN)/drake-us scan --volunteer V1 --elbow-deg 140 --out out/demo
 
 test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q

@@ -376,6 +376,14 @@ class BModeSimulator:
         t = cfg.tissue
         delta = self._Contact(X_AP)
         coupled = delta >= -t.coupling_gap_m
+        if not coupled.any() and not keep_envelope:
+            # The probe in the air: no column is coupled, nothing comes back (every amplitude
+            # below would be zeroed); a black frame with empty masks, at a fraction of the cost
+            # (the approach and the way home of a scan are all air).
+            blank = np.zeros((self.H, self.W), np.uint8)
+            return BModeFrame(image=blank, labels=np.zeros((self.H, self.W), np.uint8),
+                              mask=np.zeros((self.H, self.W), bool), vessel_ids=blank.copy(),
+                              coupled=coupled, penetration_m=delta)
         depth_u = self._UndeformedDepth(np.where(coupled, delta, 0.0))
         if force_N is None:
             force_N = float(t.contact_stiffness_N_m * max(0.0, float(np.max(delta[coupled]))) if coupled.any() else 0.0)

@@ -61,8 +61,12 @@ class ScanPlanner(LeafSystem):
     where it is, with the reason in the state and the log.
     """
 
-    def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None):
+    def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None,
+                 lateral_offset_m: float = 0.0):
         super().__init__()
+        # A registration error to inject (tests of the centering): every pose moved this far
+        # along its own x axis (across the artery, in the image plane), m.
+        self._lateral_offset_m = float(lateral_offset_m)
         self._scenario = scenario
         self._config = config
         self._force_limit_N = float(force_limit_N)
@@ -89,8 +93,14 @@ class ScanPlanner(LeafSystem):
         if path.ndim != 2 or path.shape[0] < 2:
             return EventStatus.DidNothing()
         new = PlannerState(planned_at_s=context.get_time())
+        poses = PosesFromArray(path)
+        if self._lateral_offset_m:
+            from pydrake.math import RigidTransform
+
+            poses = [RigidTransform(X.rotation(), X.translation() + self._lateral_offset_m
+                                    * X.rotation().matrix()[:, 0]) for X in poses]
         try:
-            new.plan = PlanScan(self._scenario, PosesFromArray(path), self._config,
+            new.plan = PlanScan(self._scenario, poses, self._config,
                                 force_limit_N=self._force_limit_N, ik=self._ik)
             new.status, new.message = PlanStatus.PLANNED, ""
             _log.info("t=%.3f s: scan planned: %.1f s along %d poses", context.get_time(),

@@ -53,6 +53,9 @@ class FaultConfig:
     ultrasound_drop_s: float = 0.0
     # The registration gets the atlas's path but no arm (its target cloud is emptied).
     registration_fails: bool = False
+    # A registration error: the registered path moved this far across the artery (along each
+    # probe pose's x axis, the image's lateral direction) before planning, m.
+    path_lateral_offset_m: float = 0.0
 
 
 @dataclasses.dataclass

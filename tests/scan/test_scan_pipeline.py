@@ -134,3 +134,51 @@ def test_ctrl_c_mid_scan_lifts_off_stops_and_keeps_the_recording(tmp_path):
 
     folder = LoadFrameFolder(run / "ultrasound", require_masks=True)
     assert len(folder.t_s) > 30
+
+
+def _ArteryOffsets(run):
+    """(t, lateral offset of the true artery's centroid from the image centre, m) over the scan
+    phase's frames (from the simulator's masks: the truth, not the network's)."""
+    import cv2
+
+    from drake_us.imaging.frame_folder import LoadFrameFolder
+
+    folder = LoadFrameFolder(run / "ultrasound")
+    log = _ForceLog(run)
+    scan_t = log["t"][log["phase"] == "scan"]
+    sx = folder.geometry.pixel_spacing_m[0]
+    t, off = [], []
+    for k, time_s in enumerate(folder.t_s):
+        if not (scan_t[0] <= time_s <= scan_t[-1]):
+            continue
+        truth = cv2.imread(str(run / "ultrasound" / "masks_truth" / folder.frame_paths[k].name), cv2.IMREAD_GRAYSCALE)
+        m = cv2.moments((truth > 0).astype(np.uint8), binaryImage=True)
+        if m["m00"] == 0:
+            continue
+        t.append(time_s - scan_t[0])
+        off.append((m["m10"] / m["m00"] + 0.5 - folder.geometry.width_px / 2) * sx)
+    return np.array(t), np.array(off)
+
+
+@pytest.mark.slow
+def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(tmp_path):
+    """The closed loop in the station sim: the registered path moved 4 mm across the artery."""
+    results = {}
+    for sigma in (0.8, 1.0):
+        from drake_us.scan.config import ScanPipelineConfig
+        from drake_us.scan.run import RunScanCase
+
+        config = ScanPipelineConfig(max_sim_s=24.0)
+        config.faults.path_lateral_offset_m = 0.004
+        config.centering.sigma = sigma
+        run = tmp_path / f"sigma_{sigma:g}"
+        RunScanCase("V1", 140.0, run, config=config, progress=False)
+        results[sigma] = _ArteryOffsets(run)
+    t, off = results[0.8]
+    assert abs(off[0]) > 0.003                       # it did start about 4 mm off
+    settled = t >= 2.0
+    assert settled.any() and np.all(np.abs(off[settled]) <= 0.5e-3), np.abs(off[settled]).max()
+    # Without the decay the correction overshoots the centre: past zero, the other way.
+    sign = np.sign(off[0])
+    overshoot = {s: max(0.0, float(np.max(-sign * o))) for s, (_, o) in results.items()}
+    assert overshoot[1.0] > overshoot[0.8] + 0.2e-3, overshoot
