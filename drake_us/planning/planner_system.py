@@ -54,7 +54,8 @@ class ScanPlanner(LeafSystem):
 
     ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz`` of X_BP (the
     RegistrationSystem's port of that name); ``converged``: (1,). The first time the path is
-    converged and non-empty, ``PlanScan`` runs in a per-step unrestricted update and its result
+    converged and non-empty, ``PlanScan`` runs in an unrestricted update (polled every
+    ``poll_period_s``) and its result
     is held in abstract state: ``plan`` is the ScanPlan (None before, or when planning failed:
     unreachable poses, a path through the table, a force above the limit), ``status`` (1,) a
     PlanStatus value. Planning is tried once per registration result; a refusal keeps the robot
@@ -62,7 +63,7 @@ class ScanPlanner(LeafSystem):
     """
 
     def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None,
-                 lateral_offset_m: float = 0.0):
+                 lateral_offset_m: float = 0.0, poll_period_s: float = 0.01):
         super().__init__()
         # A registration error to inject (tests of the centering): every pose moved this far
         # along its own x axis (across the artery, in the image plane), m.
@@ -75,7 +76,8 @@ class ScanPlanner(LeafSystem):
                                                         AbstractValue.Make(np.zeros((0, 7))))
         self._converged_port = self.DeclareVectorInputPort("converged", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(PlannerState()))
-        self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybePlan)
+        # Polled: a per-step event would cost every 1 kHz control step a Python call.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._MaybePlan)
         ticket = {self.abstract_state_ticket(self._state_index)}
         self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(None), self._CalcPlan,
                                        prerequisites_of_calc=ticket)

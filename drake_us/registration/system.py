@@ -51,16 +51,16 @@ class RegistrationSystem(LeafSystem):
     ``target_cloud``: abstract, an (N, 3) numpy array or an ``open3d.geometry.PointCloud`` of the
     arm in the robot base B (camera points already mapped by X_BC), metres. ``target_joints``:
     abstract dict shoulder/elbow/wrist -> (3,) in B. ``request``: vector (1,), a counter; whenever
-    its value differs from the one the held result answers, the registration runs in a per-step
-    unrestricted update (between control ticks, never in an output callback) and the result is
-    stored in abstract state. ``probe_path``: abstract ``list[RigidTransform]`` X_BP along the
-    scan; ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz``; ``converged``: vector
-    (1,), 1 when the held result converged (an empty path otherwise). Bad input does not stop the
+    its value differs from the one the held result answers, the registration runs in an
+    unrestricted update (between control ticks, never in an output callback; the request is
+    checked at every step, or every ``poll_period_s`` when positive) and the result is stored in
+    abstract state. ``probe_path``: abstract ``list[RigidTransform]`` X_BP along the scan;
+    ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz``; ``converged``: vector (1,), 1 when the held result converged (an empty path otherwise). Bad input does not stop the
     simulation: the path becomes empty and ``converged`` 0, with the reason logged.
     """
 
     def __init__(self, source: ArmCloud, path_S: np.ndarray,
-                 config: RegistrationConfig | None = None):
+                 config: RegistrationConfig | None = None, *, poll_period_s: float = 0.0):
         super().__init__()
         self._source = source
         self._path_S = np.asarray(path_S, float)
@@ -75,7 +75,12 @@ class RegistrationSystem(LeafSystem):
                                                            AbstractValue.Make(np.zeros((0, 3))))
         self._request_port = self.DeclareVectorInputPort("request", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(RegistrationState()))
-        self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybeRegister)
+        if poll_period_s > 0:
+            # Checked every poll period: a per-step event would cost every 1 kHz control step a
+            # Python call and a state copy for a request that comes once.
+            self.DeclarePeriodicUnrestrictedUpdateEvent(poll_period_s, 0.0, self._MaybeRegister)
+        else:
+            self.DeclarePerStepUnrestrictedUpdateEvent(self._MaybeRegister)
         self._path_port = self.DeclareAbstractOutputPort(
             "probe_path", lambda: AbstractValue.Make(list()), self._CalcProbePath,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})

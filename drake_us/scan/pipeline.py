@@ -260,7 +260,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
 
     # Registration: once, when the look time comes.
     source_S, path_S = atlas_source if atlas_source is not None else DefaultAtlasSource(c.registration)
-    registration = builder.AddSystem(RegistrationSystem(source_S, path_S, c.registration))
+    registration = builder.AddSystem(RegistrationSystem(source_S, path_S, c.registration, poll_period_s=0.01))
     if c.faults.registration_fails:
         empty = builder.AddSystem(_ConstantAbstract(np.zeros((0, 3))))
         builder.Connect(empty.get_output_port(), registration.GetInputPort("target_cloud"))
