@@ -55,7 +55,8 @@ class RegistrationSystem(LeafSystem):
     unrestricted update (between control ticks, never in an output callback; the request is
     checked at every step, or every ``poll_period_s`` when positive) and the result is stored in
     abstract state. ``probe_path``: abstract ``list[RigidTransform]`` X_BP along the scan;
-    ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz``; ``converged``: vector (1,), 1 when the held result converged (an empty path otherwise). Bad input does not stop the
+    ``probe_path_array``: abstract (K, 7) ``x, y, z, qw, qx, qy, qz``; ``converged``: vector (1,),
+    1 when the held result converged (an empty path otherwise). Bad input does not stop the
     simulation: the path becomes empty and ``converged`` 0, with the reason logged.
     """
 
