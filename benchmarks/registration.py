@@ -50,7 +50,9 @@ from scipy.spatial import cKDTree
 
 from drake_us.registration.alignment import AlignSegments, ApplyAlignment, _RigidIcp
 from drake_us.registration.config import RegistrationConfig
-from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
+from drake_us.registration.atlas_source import ArmModelOf, ATLAS_SUBJECT
+from drake_us.registration.evaluation import (AtlasSource, CrossTrack, MakeCase, Pointwise,
+                                             PointwiseTruth)
 from drake_us.registration.probe_poses import SnapToSurface
 from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
 from drake_us.volunteer_scan import PipelineTrajectory, RegisterVolunteer
@@ -111,9 +113,10 @@ def main() -> None:
                      "package: `.venv/bin/pip install pycpd`, or run with --no-cpd")
     config = RegistrationConfig()
     source, path, _ = AtlasSource()
+    src_model = ArmModelOf(ATLAS_SUBJECT, 180.0)
     rows = []
-    print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'init':>11} | {'rigid':>11} | "
-          f"{'cpd':>11} {'s':>5} | nodes conv")
+    print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'pointwise':>11} | {'init':>11} | "
+          f"{'rigid':>11} | {'cpd':>11} {'s':>5} | nodes conv")
     work = Path(tempfile.mkdtemp(prefix="drake_us_registration_"))
     for s in args.subjects.split(","):
         for a in (float(x) for x in args.angles.split(",")):
@@ -125,6 +128,7 @@ def main() -> None:
                 target, r, t_ours = vol.target, vol.result, vol.registration_s
                 pipeline = PipelineTrajectory(s, a, work / f"{s}_{a:.0f}_atlas")
                 truth = pipeline["above"]
+                X_BA = pipeline["X_BA"]
                 model_truth = vol.truth_B
                 e_near = CrossTrack(r.path_T, pipeline["nearest"]) * 1e3
                 row.update(pipeline_nearest_mean_mm=e_near.mean(),
@@ -138,14 +142,23 @@ def main() -> None:
             else:
                 case = MakeCase(s, a, seed=seed)
                 target, truth = case.target, case.truth
+                X_BA = np.eye(4)
                 t0 = time.perf_counter()
                 r = RegisterArm(source, target, path, config)
                 t_ours = time.perf_counter() - t0
             e = CrossTrack(r.path_T, truth) * 1e3
+            # Pointwise truth in the target's model frame A, then carried into the target frame.
+            truth_A = (truth - X_BA[:3, 3]) @ X_BA[:3, :3]
+            own = PointwiseTruth(path, src_model, truth_A, ArmModelOf(s, a))
+            own = own @ X_BA[:3, :3].T + X_BA[:3, 3]
+            e_pw = Pointwise(r.path_T, own) * 1e3
+            e_pw_init = Pointwise(r.initial_path_T, own) * 1e3
             e_init = CrossTrack(r.initial_path_T, truth) * 1e3
             e_rigid = CrossTrack(RigidOnly(source, target, path, config), truth) * 1e3
             row.update(target_points=len(target.points),
                        ours_mean_mm=e.mean(), ours_max_mm=e.max(), ours_s=t_ours,
+                       pointwise_mean_mm=e_pw.mean(), pointwise_max_mm=e_pw.max(),
+                       pointwise_init_mean_mm=e_pw_init.mean(),
                        init_mean_mm=e_init.mean(), init_max_mm=e_init.max(),
                        rigid_mean_mm=e_rigid.mean(), rigid_max_mm=e_rigid.max(),
                        converged=bool(r.converged), nodes=int(len(r.nonrigid.graph.nodes)),
@@ -159,6 +172,7 @@ def main() -> None:
             cpd = (f"{row['cpd_mean_mm']:5.2f}/{row['cpd_max_mm']:5.2f} {row['cpd_s']:5.1f}"
                    if "cpd_s" in row else f"{'-':>11} {'-':>5}")
             print(f"{row['case']:>9} | {e.mean():7.2f}/{e.max():7.2f}  {t_ours:5.2f} | "
+                  f"{e_pw.mean():5.2f}/{e_pw.max():5.2f} | "
                   f"{e_init.mean():5.2f}/{e_init.max():5.2f} | "
                   f"{e_rigid.mean():5.2f}/{e_rigid.max():5.2f} | {cpd} | "
                   f"{row['nodes']:5d} {row['converged']}", flush=True)

@@ -117,7 +117,8 @@ def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *
                        voxel_m: float = 0.5e-3) -> dict:
     """The volunteer's trajectory from the atlas pipeline, in B, shoulder -> wrist: its label
     volume rasterised at ``voxel_m``, skin (marching cubes, smoothing, MLS) and centrelines
-    extracted (``BuildAtlasFromLabels``). Returns ``{"above": (M, 3), "nearest": (M, 3)}``:
+    extracted (``BuildAtlasFromLabels``). Returns ``{"above": (M, 3), "nearest": (M, 3),
+    "X_BA": (4, 4)}`` (the last: the arm frame A in B):
 
     * ``above``: for each pipeline centreline point, the camera-facing pipeline skin point
       straight above it (nearest in the table plane): the path rule of the atlas source, applied
@@ -150,7 +151,8 @@ def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *
     _, j = cKDTree(skin[:, :2]).query(centre[:, :2])
     above = skin[j]
     keep = np.concatenate([[True], np.linalg.norm(np.diff(above, axis=0), axis=1) > 1e-9])
-    return {"above": _ToBase(X_WA, above[keep]), "nearest": _ToBase(X_WA, nearest)}
+    return {"above": _ToBase(X_WA, above[keep]), "nearest": _ToBase(X_WA, nearest),
+            "X_BA": X_WA.GetAsMatrix4()}
 
 
 def _ToBase(X_WA, p_A: np.ndarray) -> np.ndarray:

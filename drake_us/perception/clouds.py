@@ -39,13 +39,14 @@ class SegmentCloud:
 
 
 def MaskCloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, mask: np.ndarray,
-              config: CloudConfig | None = None, X_BC=None) -> SegmentCloud:
-    """Back-projects the valid depth under ``mask`` and downsamples it; normals towards C."""
+              config: CloudConfig | None = None, X_BC=None, *, clean: bool = True) -> SegmentCloud:
+    """Back-projects the valid depth under ``mask`` and downsamples it; normals towards C.
+    ``clean=False``: ``depth_m`` is already ``CleanDepth``'s output."""
     import open3d as o3d
 
     config = config or CloudConfig()
     v, u = np.nonzero(mask)
-    z = CleanDepth(depth_m)[v, u].astype(np.float64)
+    z = (CleanDepth(depth_m) if clean else depth_m)[v, u].astype(np.float64)
     ok = np.isfinite(z)
     u, v, z = u[ok], v[ok], z[ok]
     p = np.stack([(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z,
@@ -89,7 +90,7 @@ def ReadPly(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def JointPositions(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
-                   extraction: ArmExtraction) -> dict:
+                   extraction: ArmExtraction, *, clean: bool = True) -> dict:
     """3D joint centres in C (name -> (3,), metres) from their pixels and the extracted masks.
 
     The skin point under a joint is the median of the valid arm-mask pixels in a 7 x 7 patch
@@ -98,8 +99,9 @@ def JointPositions(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px:
     half its thickness down); where the joint is hidden (no valid arm pixel: an occluding robot
     link, dropout), the pixel's ray is cut with the plane at half the median skin height of the
     segments meeting there. Paper mode returns the skin point and needs the joint visible.
+    ``clean=False``: ``depth_m`` is already ``CleanDepth``'s output.
     """
-    depth = CleanDepth(depth_m)
+    depth = CleanDepth(depth_m) if clean else depth_m
     p = BackProject(depth, intrinsics)
     arm = extraction.forearm_mask | extraction.upperarm_mask
     plane = extraction.table_plane_C

@@ -397,16 +397,17 @@ def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
 
 
 def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
-               config: ArmExtractionConfig | None = None) -> ArmExtraction:
+               config: ArmExtractionConfig | None = None, *, clean: bool = True) -> ArmExtraction:
     """Finds the forearm and upper-arm surface in one depth image.
 
     depth_m: (H, W) metres along +z of camera C (NaN/0/inf invalid); joints_px: ``shoulder``,
     ``elbow``, ``wrist`` -> pixel (u, v). Raises DrakeUsError for input that cannot hold an arm.
+    ``clean=False``: ``depth_m`` is already ``CleanDepth``'s output (float32, NaN = invalid).
     """
     config = config or ArmExtractionConfig()
     if config.mode not in ("robust", "paper"):
         raise DrakeUsError(f"Unknown extraction mode '{config.mode}' (robust or paper).")
-    depth = CleanDepth(depth_m)
+    depth = CleanDepth(depth_m) if clean else depth_m
     intrinsics.CheckImage(depth, "depth image")
     joints = CheckJoints(joints_px, intrinsics)
     valid = np.isfinite(depth)

@@ -167,12 +167,13 @@ class ArmTarget:
 def ExtractTarget(depth_m, intrinsics, joints_px, X_BC, *,
                   extraction: ArmExtractionConfig | None = None,
                   cloud: CloudConfig | None = None) -> ArmTarget:
-    """The whole stage on one frame: masks, clouds in C and B, joints in B."""
+    """The whole stage on one frame: masks, clouds in C and B, joints in B. The frame is cleaned
+    once here and handed on as clean."""
     depth_m = CleanDepth(depth_m)
-    result = ExtractArm(depth_m, intrinsics, joints_px, extraction)
-    fore = MaskCloud(depth_m, intrinsics, result.forearm_mask, cloud, X_BC)
-    upper = MaskCloud(depth_m, intrinsics, result.upperarm_mask, cloud, X_BC)
-    joints_C = JointPositions(depth_m, intrinsics, joints_px, result)
+    result = ExtractArm(depth_m, intrinsics, joints_px, extraction, clean=False)
+    fore = MaskCloud(depth_m, intrinsics, result.forearm_mask, cloud, X_BC, clean=False)
+    upper = MaskCloud(depth_m, intrinsics, result.upperarm_mask, cloud, X_BC, clean=False)
+    joints_C = JointPositions(depth_m, intrinsics, joints_px, result, clean=False)
     joints_B = {n: X_BC @ p for n, p in joints_C.items()}
     return ArmTarget(forearm=fore, upperarm=upper, joints_B=joints_B,
                      forearm_mask=result.forearm_mask, upperarm_mask=result.upperarm_mask)

@@ -1,12 +1,28 @@
-"""The default source: the atlas arm (volunteer V1, straight) and its scan path.
+"""The registration's source: an atlas arm and its scan path.
 
-Built from the anatomical model (``drake_us.atlas.anatomy``) in well under a second, so nothing
-is cached. The scan path is the paper's (Sec. IV-A): the skin point straight above each centreline
-point of the brachial and radial arteries (the nearest upward-facing skin point in the table
-plane), from ``upper_arm_start_fraction`` of the upper arm down across the elbow to the wrist.
+Two kinds:
+
+* ``pipeline`` (the default): the V1 atlas built by the atlas pipeline (``drake-us atlas``: the
+  anatomy model rasterised to a label volume, marching-cubes skin, extracted centrelines and the
+  pipeline's ``trajectory.csv``), built once and cached on disk (``AtlasCacheDir``), or a user's
+  own atlas folder of the same layout (``drake-us atlas --labels ...``; ``LoadAtlasSource``);
+* ``analytic``: the anatomy model's own skin and centrelines (built in well under a second).
+
+One definition of the scan trajectory throughout, the paper's (Sec. IV-A): the skin point nearest
+each centreline point of the brachial and radial arteries (where the skin normal passes through
+the artery, so the beam along the normal meets it), as the atlas pipeline writes
+``trajectory.csv``. The path is its part from ``upper_arm_start_fraction`` of the upper arm down
+across the elbow to the wrist.
 """
 
 from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -16,7 +32,13 @@ from drake_us.registration.clouds import SegmentLabels
 from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.register import ArmCloud
 
+_log = logging.getLogger(__name__)
+
 ATLAS_SUBJECT = "V1"
+SOURCE_KINDS = ("pipeline", "analytic")
+# Bumped when what the cached atlas holds changes (the cache folder's name carries it).
+_CACHE_VERSION = 1
+_ATLAS_VOXEL_M = 0.5e-3
 
 
 def ArmModelOf(subject_id: str, elbow_deg: float):
@@ -29,13 +51,13 @@ def ArmModelOf(subject_id: str, elbow_deg: float):
 
 
 def SkinTrajectory(model, *, skin=None, spacing_m: float = 1.0e-3) -> np.ndarray:
-    """(K, 3) skin points above the brachial then radial centreline, shoulder -> wrist, in A."""
-    p, n = skin if skin is not None else model.SampleSkin(spacing_m)
-    p = p[n[:, 2] > 0.0]
+    """(K, 3) the paper's trajectory of an anatomy model, shoulder -> wrist, in A: the skin point
+    nearest each centreline point of the brachial then the radial artery."""
+    p, _ = skin if skin is not None else model.SampleSkin(spacing_m)
     brach = model.VesselCenterline("brachial_artery")[::-1, :3]  # shoulder -> elbow
     radial = model.VesselCenterline("radial_artery")[::-1, :3]  # elbow -> wrist
     c = np.concatenate([brach, radial[1:]])
-    _, j = cKDTree(p[:, :2]).query(c[:, :2])
+    _, j = cKDTree(p).query(c)
     traj = p[j]
     keep = np.concatenate([[True], np.linalg.norm(np.diff(traj, axis=0), axis=1) > 1e-9])
     return traj[keep]
@@ -55,8 +77,22 @@ def PaperPath(traj: np.ndarray, joints: dict, *, start_fraction: float = 1.0 / 3
 
 
 def AtlasSource(*, spacing_m: float = 2.0e-3, subject: str = ATLAS_SUBJECT,
-                start_fraction: float = 1.0 / 3.0):
-    """``(ArmCloud in A, path (K, 3), full trajectory (M, 3))`` of the straight-arm atlas."""
+                start_fraction: float = 1.0 / 3.0, kind: str = "pipeline",
+                atlas_dir: "str | Path | None" = None):
+    """``(ArmCloud in A, path (K, 3), full trajectory (M, 3))`` of the straight-arm atlas.
+
+    ``kind``: ``pipeline`` (the pipeline's atlas of ``subject``, cached; see AtlasCacheDir) or
+    ``analytic`` (the anatomy model's skin and centrelines); ``atlas_dir``: a user's atlas folder
+    instead (``drake-us atlas`` layout), which overrides ``kind`` and ``subject``.
+    """
+    if atlas_dir is not None:
+        return LoadAtlasSource(atlas_dir, spacing_m=spacing_m, start_fraction=start_fraction)
+    if kind == "pipeline":
+        return LoadAtlasSource(PipelineAtlasDir(subject), spacing_m=spacing_m,
+                               start_fraction=start_fraction)
+    if kind != "analytic":
+        raise DrakeUsError(f"the atlas source must be one of {', '.join(SOURCE_KINDS)}, got "
+                           f"{kind!r}.")
     m = ArmModelOf(subject, 180.0)
     p, n = m.SampleSkin(spacing_m)
     joints = {k: np.asarray(v, float) for k, v in m.landmarks_A.items()}
@@ -64,7 +100,76 @@ def AtlasSource(*, spacing_m: float = 2.0e-3, subject: str = ATLAS_SUBJECT,
     return ArmCloud(p, joints, n), PaperPath(traj, joints, start_fraction=start_fraction), traj
 
 
-def DefaultAtlasSource(config: RegistrationConfig):
-    """``(ArmCloud, path (K, 3))``: the default source of ``drake-us register``."""
-    src, path, _ = AtlasSource(start_fraction=config.probe.upper_arm_start_fraction)
+def AtlasCacheDir() -> Path:
+    """Where built atlases are kept: ``$DRAKE_US_CACHE`` or the user cache dir
+    (``$XDG_CACHE_HOME`` or ``~/.cache``) + ``/drake_us``."""
+    root = os.environ.get("DRAKE_US_CACHE")
+    if root:
+        return Path(root)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "drake_us"
+
+
+def PipelineAtlasDir(subject: str = ATLAS_SUBJECT) -> Path:
+    """The atlas pipeline's straight-arm atlas of ``subject`` (``drake-us atlas`` for V1), built
+    on first use (about half a minute) into AtlasCacheDir() and reused after; the folder name
+    carries a hash of the pipeline settings, so a changed default rebuilds."""
+    from drake_us.atlas.anatomy import LABELS
+    from drake_us.atlas.pipeline import AtlasPipelineConfig, BuildAtlasFromLabels
+    import dataclasses as dc
+
+    config = AtlasPipelineConfig()
+    key = json.dumps({"v": _CACHE_VERSION, "subject": subject, "voxel_m": _ATLAS_VOXEL_M,
+                      "config": dc.asdict(config)}, sort_keys=True)
+    name = f"atlas-{subject}-180-{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+    out = AtlasCacheDir() / name
+    if (out / "atlas.json").is_file():
+        return out
+    _log.info("building the %s atlas with the atlas pipeline into %s (once)", subject, out)
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    try:
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        m = ArmModelOf(subject, 180.0)
+        labels, affine_mm = m.Rasterize(voxel_size_m=_ATLAS_VOXEL_M)
+        BuildAtlasFromLabels(labels, affine_mm, dict(LABELS), m.landmarks_A, tmp, config=config)
+        try:
+            tmp.rename(out)
+        except OSError:  # another process finished first: keep theirs
+            if not (out / "atlas.json").is_file():
+                raise
+    except OSError as e:
+        raise DrakeUsError(f"cannot write the atlas cache {out} ({e.strerror}); set "
+                           "DRAKE_US_CACHE to a writable folder.") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def LoadAtlasSource(atlas_dir: "str | Path", *, spacing_m: float = 2.0e-3,
+                    start_fraction: float = 1.0 / 3.0):
+    """``(ArmCloud, path (K, 3), full trajectory (M, 3))`` from an atlas folder (``drake-us
+    atlas`` layout, frame of its landmarks, metres): the skin cloud reduced to ``spacing_m``
+    voxels with its normals, the landmarks, and the paper's path from its ``trajectory.csv``
+    (brachial rows shoulder -> elbow, then radial rows elbow -> wrist)."""
+    from drake_us.atlas.pipeline import LoadAtlas
+    from drake_us.registration.clouds import VoxelDown
+
+    atlas = LoadAtlas(atlas_dir)
+    p, n, _ = VoxelDown(np.asarray(atlas.skin_points, float), spacing_m,
+                        np.asarray(atlas.skin_normals, float))
+    joints = {k: np.asarray(v, float) for k, v in atlas.landmarks.items()}
+    vessel = atlas.trajectory_vessel
+    parts = [atlas.trajectory[vessel == v, :3][::-1] for v in ("brachial", "radial")
+             if np.any(vessel == v)]
+    traj = np.concatenate(parts)
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(traj, axis=0), axis=1) > 1e-9])
+    traj = traj[keep]
+    return ArmCloud(p, joints, n), PaperPath(traj, joints, start_fraction=start_fraction), traj
+
+
+def DefaultAtlasSource(config: RegistrationConfig, *, kind: str = "pipeline",
+                       atlas_dir: "str | Path | None" = None):
+    """``(ArmCloud, path (K, 3))``: the default source of ``drake-us register`` (the pipeline's
+    V1 atlas; ``kind="analytic"`` the anatomy model's; ``atlas_dir`` a user's atlas folder)."""
+    src, path, _ = AtlasSource(start_fraction=config.probe.upper_arm_start_fraction, kind=kind,
+                               atlas_dir=atlas_dir)
     return src, path

@@ -6,6 +6,11 @@ with a +z component), 20 000 points with 1 mm Gaussian noise, each joint moved b
 random direction. Truth: the same construction on the target's own skin and vessels.
 Cross-track error: distance of each transferred point to the true trajectory polyline, which is
 extended 3 cm beyond its ends along its end tangents so that only the across-track part counts.
+Pointwise (along-track) error: distance of each transferred point to the point of the true
+trajectory that lies where the atlas puts it relative to the joints: the same fraction of the
+same segment (shoulder -> elbow, elbow -> wrist) in the anatomy model's material coordinate (the
+rest arc length sigma along the limb), so a path that sits on the artery but slid along the arm
+shows here and not in the cross-track figure.
 """
 
 from __future__ import annotations
@@ -36,7 +41,42 @@ def CrossTrack(points: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return DistanceToPolyline(points, ExtendedPolyline(truth))
 
 
-__all__ = ["AtlasSource", "Case", "CrossTrack", "ExtendedPolyline", "MakeCase"]
+def SegmentFraction(model, p_A: np.ndarray) -> np.ndarray:
+    """(K,) position of skin points ``p_A`` (K, 3, frame A of ``model``) along the limb relative to
+    the joints: 0 at the shoulder, 1 at the elbow, 2 at the wrist, linear in the material
+    coordinate sigma within each segment (below 0 / above 2 beyond the joints)."""
+    sigma, _ = model.TubeFromXY(p_A[:, 0], p_A[:, 1])
+    return np.where(sigma <= model.l_u, sigma / model.l_u, 1.0 + (sigma - model.l_u) / model.l_f)
+
+
+def PointwiseTruth(path_S: np.ndarray, source_model, truth_A: np.ndarray, target_model
+                   ) -> np.ndarray:
+    """(K, 3) in the target's frame A: for each source path point (frame A of the straight
+    ``source_model``), the point of the target's true trajectory ``truth_A`` (M, 3, ordered
+    shoulder -> wrist) at the same segment fraction (SegmentFraction), linearly interpolated
+    along the trajectory (and extrapolated along its end tangents where a fraction runs past it).
+    """
+    f_src = SegmentFraction(source_model, np.asarray(path_S, float))
+    truth = np.asarray(truth_A, float)
+    f_tru = np.maximum.accumulate(SegmentFraction(target_model, truth))
+    keep = np.concatenate([[True], np.diff(f_tru) > 1e-9])
+    f_tru, truth = f_tru[keep], truth[keep]
+    out = np.stack([np.interp(f_src, f_tru, truth[:, k]) for k in range(3)], axis=1)
+    for end, sel in ((0, f_src < f_tru[0]), (-1, f_src > f_tru[-1])):
+        if np.any(sel):
+            i = 1 if end == 0 else -2
+            d = (truth[end] - truth[i]) / (f_tru[end] - f_tru[i])
+            out[sel] = truth[end] + (f_src[sel] - f_tru[end])[:, None] * d
+    return out
+
+
+def Pointwise(points: np.ndarray, truth_points: np.ndarray) -> np.ndarray:
+    """(K,) distance of each transferred point to its own true point (PointwiseTruth), m."""
+    return np.linalg.norm(np.asarray(points, float) - np.asarray(truth_points, float), axis=1)
+
+
+__all__ = ["AtlasSource", "Case", "CrossTrack", "ExtendedPolyline", "MakeCase", "Pointwise",
+           "PointwiseTruth", "SegmentFraction"]
 
 
 @dc.dataclass
@@ -45,6 +85,7 @@ class Case:
     elbow_deg: float
     target: ArmCloud  # visible, noisy skin and perturbed joints, frame A of the posed arm
     truth: np.ndarray  # (K, 3) true trajectory on the target skin (full, shoulder -> wrist)
+    model: object = None  # the target's ArmModel (for PointwiseTruth)
 
 
 def MakeCase(subject: str, elbow_deg: float, *, seed: int = 0, num_points: int = 20000,
@@ -62,4 +103,4 @@ def MakeCase(subject: str, elbow_deg: float, *, seed: int = 0, num_points: int =
         d = rng.normal(size=3)
         joints[k] = np.asarray(v, float) + joint_error_m * d / np.linalg.norm(d)
     truth = SkinTrajectory(m, skin=m.SampleSkin(1.0e-3))
-    return Case(subject, float(elbow_deg), ArmCloud(p, joints), truth)
+    return Case(subject, float(elbow_deg), ArmCloud(p, joints), truth, m)
