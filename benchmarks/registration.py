@@ -17,23 +17,31 @@ Two kinds of target (``--target``):
   station's RGB-D camera (Drake's VTK renderer: occlusion, perspective, the camera frame; the
   Kinect-like depth noise model), joints detected from the depth image (the medial-axis detector,
   no truth), the arm surface extracted per segment, everything in the robot base B
-  (``drake_us.volunteer_scan.RegisterVolunteer``). Truth (``ours_*``): the skin straight above
-  the centrelines, both taken from the atlas pipeline run on the volunteer's rasterised label
-  volume (marching cubes, centreline extraction: ``PipelineTrajectory(...)["above"]``), which
-  shares no code with the source path's generator. Beside it: the anatomy model's
-  ``SkinTrajectory`` (the source path's own generator, the old truth; ``model_*``) and the
-  pipeline's own ``trajectory.csv`` (3D-nearest skin point, the paper's rule, which puts a
-  vessel on the arm's flank on the flank; ``pipeline_nearest_*``).
+  (``drake_us.volunteer_scan.RegisterVolunteer``). Truth (``ours_*``): the paper's trajectory
+  (the skin point nearest each centreline point) of the atlas pipeline run on the volunteer's
+  rasterised label volume (marching cubes, centreline extraction: ``PipelineTrajectory(...)
+  ["nearest"]``), which shares no code with the analytic model. Beside it: the anatomy model's
+  ``SkinTrajectory`` (same rule on the analytic skin; ``model_*``) and the skin straight above
+  the pipeline centrelines (the old truth; ``pipeline_above_*``).
 * ``synthetic``: the old case (``drake_us.registration.evaluation.MakeCase``): the camera-facing
   half of the model's skin (normal z > 0, no occlusion or perspective), 20 000 points, 1 mm noise,
   joints off by 1 cm, in the arm frame; truth = ``SkinTrajectory``.
 
-A case passes when the registration converged and its cross-track error is <= 2 mm mean and
-<= 5 mm max (against the pipeline truth for camera targets). The last line is one JSON object
-with every figure. Timings are wall clock on a shared machine.
+Beside cross-track, the pointwise (along-track) error (``pointwise_*``): each transferred point's
+distance to the true trajectory's point at the same fraction of the same segment
+(``evaluation.PointwiseTruth``), over the rows the registration kept (``clipped``: path points
+clipped past the end of the visible arm). Source (``--source``): the atlas pipeline's V1 atlas
+(default, built once and cached) or the analytic anatomy model.
+
+A case passes when the registration converged, its cross-track error is <= 2 mm mean and
+<= 5 mm max (against the pipeline truth for camera targets) and its pointwise mean is <= 8 mm.
+The last line is one JSON object with every figure (camera targets: ``perception_s`` and
+``perception_registration_s`` per case and their median). Timings are wall clock on a shared
+machine.
 
     .venv/bin/python benchmarks/registration.py [--target camera|synthetic] [--subjects V1,V2]
-                                                [--angles 140] [--no-cpd]
+                                                [--angles 140] [--no-cpd] [--source analytic]
+                                                [--seed-offset 1000]
 """
 
 from __future__ import annotations
@@ -104,6 +112,10 @@ def main() -> None:
     ap.add_argument("--angles", default="120,140,160")
     ap.add_argument("--no-cpd", action="store_true")
     ap.add_argument("--target", choices=("camera", "synthetic"), default="camera")
+    ap.add_argument("--source", choices=("pipeline", "analytic"), default="pipeline",
+                    help="the atlas pipeline's V1 atlas (default, cached) or the anatomy model's")
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="added to every case's noise seed (another seed set)")
     args = ap.parse_args()
     if not args.no_cpd:
         try:
@@ -112,7 +124,7 @@ def main() -> None:
             sys.exit("benchmarks/registration.py: the CPD baseline needs pycpd, a benchmark-only "
                      "package: `.venv/bin/pip install pycpd`, or run with --no-cpd")
     config = RegistrationConfig()
-    source, path, _ = AtlasSource()
+    source, path, _ = AtlasSource(kind=args.source)
     src_model = ArmModelOf(ATLAS_SUBJECT, 180.0)
     rows = []
     print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'pointwise':>11} | {'init':>11} | "
@@ -120,19 +132,21 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="drake_us_registration_"))
     for s in args.subjects.split(","):
         for a in (float(x) for x in args.angles.split(",")):
-            seed = 10 * SUBJECTS.index(s) + int(a)
-            row = dict(case=f"{s}@{a:.0f}", target=args.target)
+            seed = 10 * SUBJECTS.index(s) + int(a) + args.seed_offset
+            row = dict(case=f"{s}@{a:.0f}", target=args.target, source=args.source, seed=seed)
             if args.target == "camera":
                 vol = RegisterVolunteer(s, a, work / f"{s}_{a:.0f}", keypoints="medial-axis",
-                                        seed=seed, config=config)
+                                        seed=seed, config=config, source_kind=args.source)
                 target, r, t_ours = vol.target, vol.result, vol.registration_s
+                row.update(perception_s=vol.perception_s,
+                           perception_registration_s=vol.perception_s + t_ours)
                 pipeline = PipelineTrajectory(s, a, work / f"{s}_{a:.0f}_atlas")
-                truth = pipeline["above"]
+                truth = pipeline["nearest"]
                 X_BA = pipeline["X_BA"]
                 model_truth = vol.truth_B
-                e_near = CrossTrack(r.path_T, pipeline["nearest"]) * 1e3
-                row.update(pipeline_nearest_mean_mm=e_near.mean(),
-                           pipeline_nearest_max_mm=e_near.max())
+                e_above = CrossTrack(r.path_T, pipeline["above"]) * 1e3
+                row.update(pipeline_above_mean_mm=e_above.mean(),
+                           pipeline_above_max_mm=e_above.max())
                 row["joint_error_px"] = {n: round(float(np.linalg.norm(
                     vol.joints_px[n] - vol.true_joints_px[n])), 1) for n in vol.joints_px}
                 row["joint_error_mm"] = {n: round(float(np.linalg.norm(
@@ -149,7 +163,7 @@ def main() -> None:
             e = CrossTrack(r.path_T, truth) * 1e3
             # Pointwise truth in the target's model frame A, then carried into the target frame.
             truth_A = (truth - X_BA[:3, 3]) @ X_BA[:3, :3]
-            own = PointwiseTruth(path, src_model, truth_A, ArmModelOf(s, a))
+            own = PointwiseTruth(path[r.kept], src_model, truth_A, ArmModelOf(s, a))
             own = own @ X_BA[:3, :3].T + X_BA[:3, 3]
             e_pw = Pointwise(r.path_T, own) * 1e3
             e_pw_init = Pointwise(r.initial_path_T, own) * 1e3
@@ -159,6 +173,7 @@ def main() -> None:
                        ours_mean_mm=e.mean(), ours_max_mm=e.max(), ours_s=t_ours,
                        pointwise_mean_mm=e_pw.mean(), pointwise_max_mm=e_pw.max(),
                        pointwise_init_mean_mm=e_pw_init.mean(),
+                       clipped=int(r.clipped_wrist + r.clipped_shoulder),
                        init_mean_mm=e_init.mean(), init_max_mm=e_init.max(),
                        rigid_mean_mm=e_rigid.mean(), rigid_max_mm=e_rigid.max(),
                        converged=bool(r.converged), nodes=int(len(r.nonrigid.graph.nodes)),
@@ -176,17 +191,24 @@ def main() -> None:
                   f"{e_init.mean():5.2f}/{e_init.max():5.2f} | "
                   f"{e_rigid.mean():5.2f}/{e_rigid.max():5.2f} | {cpd} | "
                   f"{row['nodes']:5d} {row['converged']}", flush=True)
-    ok = [r["converged"] and r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0 for r in rows]
+    ok = [r["converged"] and r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0
+          and r["pointwise_mean_mm"] <= 8.0 for r in rows]
     summary = dict(
         benchmark="registration", target=args.target, cases=len(rows),
         cases_passing=int(sum(ok)), cases_converged=int(sum(r["converged"] for r in rows)),
         worst_mean_mm=max(r["ours_mean_mm"] for r in rows),
         worst_max_mm=max(r["ours_max_mm"] for r in rows),
+        mean_cross_track_mm=float(np.mean([r["ours_mean_mm"] for r in rows])),
+        pointwise_mean_mm=float(np.mean([r["pointwise_mean_mm"] for r in rows])),
+        worst_pointwise_mean_mm=max(r["pointwise_mean_mm"] for r in rows),
+        worst_pointwise_max_mm=max(r["pointwise_max_mm"] for r in rows),
         median_wall_s=float(np.median([r["ours_s"] for r in rows])),
         max_wall_s=max(r["ours_s"] for r in rows),
         rows=[{k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()} for r in rows])
     if args.target == "camera":
         summary["worst_model_truth_mean_mm"] = max(r["model_mean_mm"] for r in rows)
+        summary["median_perception_registration_s"] = float(
+            np.median([r["perception_registration_s"] for r in rows]))
     print(json.dumps(summary))
 
 

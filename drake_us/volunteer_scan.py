@@ -9,10 +9,12 @@ the end-to-end example and the control and registration benchmarks run.
    image plus the keypoint noise model, 2 px RMS: a stand-in for a trained detector) or
    ``keypoints="medial-axis"`` (detected from the depth image alone, no truth used);
 3. extracts the arm's surface per segment into a cloud in the robot base B;
-4. registers the straight V1 atlas and its paper path onto it (probe poses in B).
+4. registers the straight V1 atlas (by default the atlas pipeline's, cached) and its paper path
+   onto it (probe poses in B).
 
 The truth it reports beside the result: the volunteer's true joints, its skin trajectory from
-the anatomy model (``SkinTrajectory``, the generator of the atlas's own path) and, when asked,
+the anatomy model (``SkinTrajectory``: the paper's rule, the skin point nearest each centreline
+point) and, when asked,
 the atlas pipeline's trajectory of the volunteer's rasterised label volume (marching cubes +
 centreline extraction: geometry that shares no code with the source's path; see
 ``PipelineTrajectory``).
@@ -52,6 +54,7 @@ class RegisteredVolunteer:
     masks: dict
     true_masks: dict
     target_points: int
+    # Seconds from the depth frame to the target cloud (joint keypoints + extraction).
     perception_s: float
     registration_s: float
     # The registration's target (cloud, normals, joints in B) and the result itself.
@@ -61,8 +64,10 @@ class RegisteredVolunteer:
 
 def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
                       keypoints: str = "simulated", seed: int = 0, camera_tilt_deg: float = 0.0,
-                      config=None) -> RegisteredVolunteer:
-    """Steps 1-4 of the module docstring; ``seed`` fixes the depth and keypoint noise."""
+                      config=None, source_kind: str = "pipeline",
+                      atlas_dir=None) -> RegisteredVolunteer:
+    """Steps 1-4 of the module docstring; ``seed`` fixes the depth and keypoint noise.
+    ``source_kind``/``atlas_dir``: the registration's source (DefaultAtlasSource)."""
     from drake_us.atlas.anatomy import ArmModel, GetSubject
     from drake_us.perception.camera import DepthNoiseModel
     from drake_us.perception.keypoints import MedialAxisKeypoints, SimulatedKeypointDetector
@@ -79,9 +84,11 @@ def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
                            f"{keypoints!r}")
     work_dir = Path(work_dir).resolve()
     rng = np.random.default_rng(seed)
-    start = time.perf_counter()
     frame = RenderVolunteer(subject, elbow_deg, work_dir, camera_tilt_deg=camera_tilt_deg)
     depth = DepthNoiseModel().Apply(frame.depth_m, rng)
+    # Perception time: from the camera's frame to the target cloud (keypoints + extraction), not
+    # the simulated camera's rendering.
+    start = time.perf_counter()
     if keypoints == "simulated":
         X_CB = frame.X_BC.inverse()
         p_CJ = {name: X_CB @ p for name, p in frame.p_BJ.items()}
@@ -94,7 +101,7 @@ def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
     perception_s = time.perf_counter() - start
 
     config = config or RegistrationConfig()
-    source, path_S = DefaultAtlasSource(config)
+    source, path_S = DefaultAtlasSource(config, kind=source_kind, atlas_dir=atlas_dir)
     cloud = ArmCloud(p_B, target.joints_B, n_B)
     result = RegisterArm(source, cloud, path_S, config)
 
@@ -120,12 +127,10 @@ def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *
     extracted (``BuildAtlasFromLabels``). Returns ``{"above": (M, 3), "nearest": (M, 3),
     "X_BA": (4, 4)}`` (the last: the arm frame A in B):
 
-    * ``above``: for each pipeline centreline point, the camera-facing pipeline skin point
-      straight above it (nearest in the table plane): the path rule of the atlas source, applied
-      to geometry that none of the source's code produced;
     * ``nearest``: the pipeline's own ``trajectory.csv`` rows (the 3D-nearest skin point of each
-      centreline point, the paper's rule), which for a vessel running along the arm's side lies
-      on the flank rather than on top.
+      centreline point, the paper's rule and the one the source path and every truth follow);
+    * ``above``: for each pipeline centreline point, the camera-facing pipeline skin point
+      straight above it (nearest in the table plane): the old rule, kept for comparison.
     """
     from scipy.spatial import cKDTree
 

@@ -89,8 +89,14 @@ class ArmExtractionConfig:
     elbow_extension_m: float = 0.03
     # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
     # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees
-    # its end face).
-    wrist_extension_m: float = 0.03
+    # its end face). Far enough that a wrist detected a centimetre or two short still leaves the
+    # arm's end in the mask: registration reads the wrist's position from where the skin ends
+    # (seeds past it lie on the table and span nothing in robust mode).
+    wrist_extension_m: float = 0.05
+    # How far the upper-arm path continues past the shoulder joint pixel, m: a detector's
+    # shoulder (the medial axis's end) lies a few centimetres inside the arm's end, and the
+    # registration reads the shoulder's position from where the skin ends.
+    shoulder_extension_m: float = 0.06
     # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
@@ -443,7 +449,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
                           before_px=config.wrist_extension_m * px_per_m,
                           after_px=ext_px, **common)
     upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
-                           after_px=0.0, **common)
+                           after_px=config.shoulder_extension_m * px_per_m, **common)
     side = _SideOfBisector(depth.shape, e, w, s)
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).
     fore_mask = _Polygon(fore, depth.shape) & side

@@ -122,6 +122,148 @@ def _RigidIcp(src: np.ndarray, tgt: np.ndarray, tgt_n: np.ndarray, tree: cKDTree
     return R, t - R @ c0
 
 
+@dc.dataclass
+class JointPlacement:
+    """The target's joints after weighing the detected ones against the cloud's own evidence
+    (PlaceJointsFromSurface); positions in the target frame, metres."""
+
+    joints: dict  # shoulder/elbow/wrist -> (3,), the placed joints
+    detected: dict  # the joints as given
+    # Along-axis shifts (m) applied to each joint and which evidence moved it.
+    shift_m: dict
+    evidence: dict
+    # Along-axis coordinates of the target cloud's ends relative to the placed joints (m, > 0
+    # beyond the joint): how far the visible surface reaches past the shoulder and the wrist.
+    visible_past_wrist_m: float
+    visible_past_shoulder_m: float
+
+
+def _LineFit(p: np.ndarray, toward: np.ndarray):
+    """(centroid, unit direction signed along ``toward``) of the points' principal axis."""
+    c = p.mean(axis=0)
+    d = p - c
+    _, vec = np.linalg.eigh(d.T @ d)
+    a = vec[:, 2]
+    return c, (a if a @ toward >= 0 else -a)
+
+
+def _Fuse(detected: float, evidence: float | None, sigma_joint: float, sigma_ev: float):
+    """Inverse-variance mean of a detected coordinate and the cloud's evidence (None: none)."""
+    if evidence is None or not np.isfinite(evidence):
+        return detected
+    w = sigma_joint ** 2 / (sigma_joint ** 2 + sigma_ev ** 2)
+    return detected + w * (evidence - detected)
+
+
+def _VisibleEnd(p: np.ndarray, origin: np.ndarray, a: np.ndarray, bin_m: float = 2e-3) -> float:
+    """Along ``a`` from ``origin``, where the surface ``p`` ends (m): the far edge of the last
+    ``bin_m`` slice that still holds a quarter of the typical slice count of the outer 6 cm (a
+    density edge, so an end cap, a few stray points or how densely a cloud was sampled move it
+    by no more than a slice)."""
+    t = (p - origin) @ a
+    hi = float(t.max())
+    edges = np.arange(hi - 0.06, hi + bin_m, bin_m)
+    if len(edges) < 4:
+        return hi
+    counts, _ = np.histogram(t, edges)
+    ref = np.median(counts[counts > 0]) if np.any(counts > 0) else 0
+    full = np.flatnonzero(counts >= 0.25 * ref)
+    return float(edges[full[-1] + 1]) if len(full) else hi
+
+
+def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: dict,
+                           config: AlignmentConfig, *, rounds: int = 3) -> JointPlacement:
+    """Places the target's joints along the arm from the cloud's evidence, weighed against the
+    detected joints (about a centimetre off).
+
+    * Elbow: where the two segments' surface axes (principal axes of their parts away from the
+      elbow, cut perpendicular to the fitted axes themselves, re-fitted ``rounds`` times: a cut
+      square to a detected joint line that is off by a degree or two would tilt the fit) cross;
+      its along-axis uncertainty is ``joint_line_sigma_m / sin(bend)``, so a nearly straight arm
+      keeps the detected elbow.
+    * Wrist and shoulder: the visible surface's end along the segment axis (_VisibleEnd) minus
+      the source's own end-to-joint distance (the atlas's skin reaches as far past its joints),
+      uncertainty ``joint_end_sigma_m``; an end that would move the joint by more than
+      ``joint_end_gate_m`` is taken as a cut (the view or an occluder), not the arm's end.
+
+    Each estimate is fused with the detected coordinate by inverse variance
+    (``joint_detection_sigma_m``); across the arm the joints stay (the surface already places the
+    segments there). ``p_S``, ``joints_S``: the one-sided source (straight atlas), exact joints.
+    """
+    sj = config.joint_detection_sigma_m
+    det = {k: np.asarray(v, float) for k, v in joints_T.items()}
+    jT = {k: v.copy() for k, v in det.items()}
+    evidence = {"shoulder": "detected", "elbow": "detected", "wrist": "detected"}
+    shift = {k: 0.0 for k in jT}
+    a_u = det["elbow"] - det["shoulder"]
+    a_f = det["wrist"] - det["elbow"]
+    a_u, a_f = a_u / np.linalg.norm(a_u), a_f / np.linalg.norm(a_f)
+    x = config.elbow_exclusion_m
+    up_T = fo_T = None
+    for _ in range(max(1, rounds)):
+        e = jT["elbow"]
+        b = a_u + a_f  # bisector plane normal through the elbow: < 0 upper arm, > 0 forearm
+        side = (p_T - e) @ b
+        up_T, fo_T = p_T[side <= 0], p_T[side > 0]
+        cu = up_T[(up_T - e) @ a_u < -x]
+        cf = fo_T[(fo_T - e) @ a_f > x]
+        if len(cu) < 50 or len(cf) < 50:
+            break
+        cu, cf = VoxelDown(cu, config.axes_voxel_m)[0], VoxelDown(cf, config.axes_voxel_m)[0]
+        m_u, a_u = _LineFit(cu, a_u)
+        m_f, a_f = _LineFit(cf, a_f)
+        c = float(a_u @ a_f)
+        sin_b = np.sqrt(max(0.0, 1.0 - c * c))
+        if sin_b <= np.sin(np.deg2rad(2.0)):
+            break
+        # The crossing in the plane the arm lies in (normal: the seen side's bulge direction,
+        # the thin axis of both cores): the upper arm's surface lies higher than the forearm's,
+        # and a 3D closest point of the two tilted lines would mix that height into the
+        # along-axis position.
+        up = (_SurfaceAxes(cu, det["shoulder"], det["elbow"])[:, 2]
+              + _SurfaceAxes(cf, det["elbow"], det["wrist"])[:, 2])
+        up /= np.linalg.norm(up)
+        P = np.eye(3) - np.outer(up, up)
+        pu, pf = P @ a_u, P @ a_f
+        pu, pf = pu / np.linalg.norm(pu), pf / np.linalg.norm(pf)
+        cp = float(pu @ pf)
+        # m_u + s pu ~ m_f + t pf within the plane.
+        w0 = P @ (m_u - m_f)
+        s_b, t_b = np.linalg.solve(np.array([[1.0, -cp], [cp, -1.0]]), [-(w0 @ pu), -(w0 @ pf)])
+        s_b, t_b = s_b / (pu @ a_u), t_b / (pf @ a_f)  # back to lengths along the 3D axes
+        s_d = (det["elbow"] - m_u) @ a_u
+        t_d = (det["elbow"] - m_f) @ a_f
+        sb = config.joint_line_sigma_m / sin_b
+        ds = _Fuse(s_d, s_b, sj, sb) - s_d
+        dt = _Fuse(t_d, t_b, sj, sb) - t_d
+        # The move d in the segments' plane with d . a_u = ds and d . a_f = dt.
+        xy = np.linalg.solve(np.array([[1.0, c], [c, 1.0]]), [ds, dt])
+        d = xy[0] * a_u + xy[1] * a_f
+        jT["elbow"] = det["elbow"] + d
+        shift["elbow"] = float(np.linalg.norm(d))
+        evidence["elbow"] = f"bend ({np.rad2deg(np.arcsin(sin_b)):.0f} deg)"
+    if up_T is None or len(up_T) < 50 or len(fo_T) < 50:
+        return JointPlacement(jT, det, shift, evidence, np.nan, np.nan)
+    lab_S = SegmentLabels(p_S, joints_S)
+    past = {}
+    for name, pts_T, a_T, seg in (("wrist", fo_T, a_f, 1), ("shoulder", up_T, -a_u, 0)):
+        e_S = joints_S["elbow"]
+        b_S = joints_S[name] - e_S
+        L_S = np.linalg.norm(b_S)
+        end_S = _VisibleEnd(p_S[lab_S == seg], e_S, b_S / L_S) - L_S
+        end_T = _VisibleEnd(pts_T, jT["elbow"], a_T)
+        L_det = (det[name] - jT["elbow"]) @ a_T
+        L_end = end_T - end_S
+        L = L_det
+        if abs(L_end - L_det) <= config.joint_end_gate_m:
+            L = _Fuse(L_det, L_end, sj, config.joint_end_sigma_m)
+            evidence[name] = "visible end"
+        jT[name] = det[name] + (L - L_det) * a_T
+        shift[name] = float(L - L_det)
+        past[name] = float(end_T - L)
+    return JointPlacement(jT, det, shift, evidence, past["wrist"], past["shoulder"])
+
+
 def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: dict,
                   config: AlignmentConfig, *, n_T: np.ndarray | None = None
                   ) -> dict[str, SegmentAlignment]:
@@ -169,8 +311,15 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
             # cut through the elbow perpendicular to the segment (not the oblique bisector).
             pct = config.extent_percentile
             sc = _Extents(t_core, F_T, pct) / _Extents(s_core, F_S, pct)
-            sc[0] = (_Extents(_Core(t_pts, joints_T, seg, config, 0.0), F_T, pct)[0]
-                     / _Extents(_Core(s_pts, joints_S, seg, config, 0.0), F_S, pct)[0])
+            if config.along_axis_from_joints:
+                # Along the segment: the joints' distance along the axes (joints placed from
+                # the cloud's evidence, PlaceJointsFromSurface), so that path points land at
+                # the atlas's fraction of the segment.
+                sc[0] = (((joints_T[dist] - joints_T[prox]) @ F_T[:, 0])
+                         / ((joints_S[dist] - joints_S[prox]) @ F_S[:, 0]))
+            else:
+                sc[0] = (_Extents(_Core(t_pts, joints_T, seg, config, 0.0), F_T, pct)[0]
+                         / _Extents(_Core(s_pts, joints_S, seg, config, 0.0), F_S, pct)[0])
             if config.thin_axis_like_wide_axis:
                 sc[2] = sc[1]
             sc = np.clip(sc, config.min_scale, config.max_scale)

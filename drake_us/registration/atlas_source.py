@@ -154,9 +154,18 @@ def LoadAtlasSource(atlas_dir: "str | Path", *, spacing_m: float = 2.0e-3,
     from drake_us.registration.clouds import VoxelDown
 
     atlas = LoadAtlas(atlas_dir)
-    p, n, _ = VoxelDown(np.asarray(atlas.skin_points, float), spacing_m,
-                        np.asarray(atlas.skin_normals, float))
+    p = np.asarray(atlas.skin_points, float)
+    n = np.asarray(atlas.skin_normals, float)
     joints = {k: np.asarray(v, float) for k, v in atlas.landmarks.items()}
+    # The label volume's cut faces past the shoulder and the wrist close the marching-cubes skin
+    # with flat caps that no camera sees as skin: drop the points beyond the end joints whose
+    # normal runs along the arm.
+    keep = np.ones(len(p), bool)
+    for end, other in (("shoulder", "elbow"), ("wrist", "elbow")):
+        a = joints[end] - joints[other]
+        a /= np.linalg.norm(a)
+        keep &= ~(((p - joints[end]) @ a > 0) & (n @ a > np.cos(np.deg2rad(45.0))))
+    p, n, _ = VoxelDown(p[keep], spacing_m, n[keep])
     vessel = atlas.trajectory_vessel
     parts = [atlas.trajectory[vessel == v, :3][::-1] for v in ("brachial", "radial")
              if np.any(vessel == v)]

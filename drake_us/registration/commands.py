@@ -5,9 +5,12 @@
     drake-us calibrate --robot R.csv --camera C.csv --out X_BC.yaml
 
 Files are in metres. ``OUT.csv`` has one row per row of ``P.csv``, in order, columns
-``x,y,z,qw,qx,qy,qz`` (probe pose X_TP in the target cloud's frame). Without ``--source`` the
-default atlas (volunteer V1, straight arm) is the source, and without ``--path`` its trajectory.
-Nothing is written unless the registration converged.
+``x,y,z,qw,qx,qy,qz`` (probe pose X_TP in the target cloud's frame); path rows that land past the
+end of the target's visible arm are clipped (the printed line says how many). Without
+``--source`` the default atlas is the source, and without ``--path`` its trajectory: the atlas
+pipeline's V1 atlas (``drake-us atlas``, built once into the user cache dir), ``--atlas DIR`` a
+user's own atlas folder (``drake-us atlas --labels ...``), ``--analytic-atlas`` the anatomy
+model's skin and centrelines. Nothing is written unless the registration converged.
 """
 
 from __future__ import annotations
@@ -28,6 +31,11 @@ def Register(subparsers) -> None:
         "2020) of the source arm onto the target cloud; writes probe poses along the path.")
     p.add_argument("--source", help="source (atlas) skin cloud, PLY, metres; default: the atlas")
     p.add_argument("--source-joints", help="source joints JSON {shoulder, elbow, wrist}")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--atlas", metavar="DIR", help="an atlas folder (drake-us atlas output) "
+                       "as the source; default: the atlas pipeline's V1 atlas (cached)")
+    which.add_argument("--analytic-atlas", action="store_true",
+                       help="the anatomy model's V1 skin and centrelines as the source")
     p.add_argument("--target", required=True, help="target (camera) arm cloud, PLY, metres")
     p.add_argument("--target-joints", required=True, help="target joints JSON, target frame")
     p.add_argument("--path", help="CSV x,y,z of path points on the source surface; default: "
@@ -55,6 +63,8 @@ def _RunRegister(args) -> int:
 
     config = LoadRegistrationConfig(args.config)
     if args.source is not None:
+        if args.atlas is not None or args.analytic_atlas:
+            raise DrakeUsError("--source replaces the atlas: leave out --atlas/--analytic-atlas.")
         if args.source_joints is None:
             raise DrakeUsError("--source needs --source-joints.")
         if args.path is None:
@@ -65,7 +75,8 @@ def _RunRegister(args) -> int:
     else:
         from drake_us.registration.atlas_source import DefaultAtlasSource
 
-        source, path = DefaultAtlasSource(config)
+        source, path = DefaultAtlasSource(
+            config, kind="analytic" if args.analytic_atlas else "pipeline", atlas_dir=args.atlas)
     if args.path is not None:
         path = ReadXyzCsv(args.path, "path")
     pT, _ = ReadCloudPly(args.target, "target")
@@ -76,6 +87,10 @@ def _RunRegister(args) -> int:
     if not np.all(np.isfinite(result.poses_T)):
         raise DrakeUsError("registration produced non-finite poses; nothing written.")
     WritePosesCsv(args.out, result.poses_T)
+    if result.clipped_wrist or result.clipped_shoulder:
+        print(f"clipped {result.clipped_wrist + result.clipped_shoulder} path rows past the end "
+              "of the visible arm (input rows "
+              f"{', '.join(str(i) for i in sorted(set(range(len(path))) - set(result.kept)))})")
     print(f"wrote {len(result.poses_T)} probe poses to {args.out} ({result.message}, "
           f"{result.seconds:.2f} s)")
     return 0

@@ -61,7 +61,10 @@ class AlignmentConfig:
     # After the landmark overlay each segment is slid along its axis by up to this much (m) to fit
     # the bent elbow to the surface (the detected elbow is off by about a centimetre along the
     # arm, which a smooth deformation cannot tell from sliding); 0 disables.
-    elbow_search_m: float = 0.016
+    # Off by default: with the joints placed from the cloud (place_joints_from_surface) the slide
+    # only trades the path's place along the arm for the elbow region's fit (pointwise error up
+    # to twice as large on the volunteer benchmark).
+    elbow_search_m: float = 0.0
     # ... scoring the source surface within this distance (m) of the elbow ...
     elbow_search_region_m: float = 0.10
     # ... and only where the segments bend by at least this angle (deg); on a nearly straight arm
@@ -80,6 +83,22 @@ class AlignmentConfig:
     # Place each segment across its axis by overlaying the centroids of the (one-sided) source and
     # target segment surfaces, and along it by the landmarks; False = landmarks only (the paper).
     centre_across_from_surface: bool = True
+    # Along each segment, scale by the ratio of the joints' distances (after placing the
+    # target's joints from the cloud's evidence, below) instead of by the clouds' extents (which
+    # depend on where the view or the extraction cut the arm).
+    along_axis_from_joints: bool = True
+    # Place the target's joints along the arm from the cloud before the alignment: the elbow
+    # where the segments' surface axes cross, wrist and shoulder from the visible surface's ends
+    # (alignment.PlaceJointsFromSurface), each fused with the detected joint by these
+    # uncertainties (m, one sigma): the detected joints ...
+    place_joints_from_surface: bool = True
+    joint_detection_sigma_m: float = 0.010
+    # ... the axis lines' offset (the elbow's along-axis sigma is this over sin(bend)) ...
+    joint_line_sigma_m: float = 0.0015
+    # ... a visible end (the atlas's skin reaches as far past its joints as the target's) ...
+    joint_end_sigma_m: float = 0.003
+    # ... and an end that would move its joint by more than this is a cut, not the arm's end.
+    joint_end_gate_m: float = 0.04
     # Clamp of each per-axis scale factor (a factor outside it means bad joints or a bad cloud).
     min_scale: float = 0.6
     max_scale: float = 1.6
@@ -95,6 +114,9 @@ class AlignmentConfig:
 class NonRigidConfig:
     """Robust non-rigid registration after Yao et al., CVPR 2020 (Fast_RNRR)."""
 
+    # The alignment term uses one source point per cell of this size (m); 0 = every point. The
+    # deformation graph is still built on every point.
+    data_voxel_m: float = 0.0
     # Neighbours per point in the source's kNN graph, on which geodesic distances are taken.
     knn: int = 8
     # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5
@@ -148,6 +170,10 @@ class ProbePoseConfig:
 
     # Target points used for the local plane a transferred point is snapped to.
     snap_neighbours: int = 30
+    # Path points that land within this distance (m) of the end of the target's visible arm
+    # surface, or past it, are clipped (the probe needs skin under its footprint); the result's
+    # message says how many.
+    clip_margin_m: float = 0.003
     # Gaussian smoothing (m of arc length, one sigma) of normals and scan directions along the path.
     smoothing_sigma_m: float = 0.010
     # The paper's path starts this fraction of the upper arm from the shoulder and runs across the

@@ -164,6 +164,7 @@ class _Problem:
         self.StS = (self.S.T @ self.S).tocsc()
         self.GtG = (self.G.T @ self.G).tocsc()
         self.data_idx = np.nonzero(data_mask)[0]
+        self.Wdata = graph.W[self.data_idx]
         self.Bd = self.B[self.data_idx]
         self.Cd = self.C[self.data_idx]
         self.BdT = self.Bd.T.tocsr()
@@ -185,7 +186,10 @@ class _Problem:
 
     def DeformedNormals(self, X, idx):
         A = X.reshape(self.n, 4, 3)[:, :3, :].transpose(0, 2, 1).reshape(self.n, 9)
-        Ab = (self.Wnode[idx] @ A).reshape(len(idx), 3, 3)
+        # The data rows' weights are sliced once (a CSR row slice per call costs as much as the
+        # product itself).
+        W = self.Wdata if idx is self.data_idx else self.Wnode[idx]
+        Ab = (W @ A).reshape(len(idx), 3, 3)
         nn = np.einsum("nij,nj->ni", Ab, self.v_normals[idx])
         return nn / np.maximum(np.linalg.norm(nn, axis=1, keepdims=True), 1e-12)
 
@@ -272,6 +276,15 @@ def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
     cfg = config
     N = len(v)
     data_mask = np.ones(N, bool) if data_mask is None else np.asarray(data_mask, bool)
+    if cfg.data_voxel_m > 0:
+        # One alignment point per data_voxel_m cell of the undeformed source (the graph keeps
+        # every vertex): the alignment term's cost scales with its points, its accuracy with
+        # the node spacing, which is several cells.
+        idx = np.flatnonzero(data_mask)
+        keys = np.floor((topo[idx] - topo[idx].min(axis=0)) / cfg.data_voxel_m).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        data_mask = np.zeros(N, bool)
+        data_mask[idx[first]] = True
     graph = BuildDeformationGraph(topo, cfg)
     scale = graph.radius_m
     tree_m = cKDTree(target / scale) if tree is None else tree

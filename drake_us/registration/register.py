@@ -17,7 +17,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
-from drake_us.registration.alignment import (AlignSegments, ApplyAlignment, RefineElbowAlongAxes,
+from drake_us.registration.alignment import (AlignSegments, ApplyAlignment, JointPlacement,
+                                             PlaceJointsFromSurface, RefineElbowAlongAxes,
                                              SegmentAlignment)
 from drake_us.registration.clouds import (CheckCloud, CheckJoints, ClosestPointOnJointLine,
                                           EstimateNormals, LocalPlanes, VoxelDown)
@@ -39,9 +40,13 @@ class ArmCloud:
 
 @dc.dataclass
 class RegistrationResult:
-    """Transferred path in the target frame T."""
+    """Transferred path in the target frame T.
 
-    path_T: np.ndarray  # (K, 3) path points on the target surface, same order as the input
+    Path points that land past the end of the target's visible arm surface are clipped: the
+    arrays hold the kept rows only, in input order, and ``kept`` says which input rows they are.
+    """
+
+    path_T: np.ndarray  # (K', 3) path points on the target surface, input order, kept rows
     normals_T: np.ndarray  # (K, 3) outward surface normals there
     poses_T: np.ndarray  # (K, 7) X_TP as x, y, z, qw, qx, qy, qz
     initial_path_T: np.ndarray  # (K, 3) the path after the initial alignment only, snapped
@@ -50,6 +55,12 @@ class RegistrationResult:
     converged: bool
     message: str
     seconds: float
+    # (K',) indices of the kept input path rows; how many rows were clipped at either end.
+    kept: np.ndarray | None = None
+    clipped_wrist: int = 0
+    clipped_shoulder: int = 0
+    # The target joints used (placed from the cloud's evidence) and how they were placed.
+    placement: JointPlacement | None = None
 
 
 def _OrientOutward(p, n, joints):
@@ -121,6 +132,10 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
             "path must lie on the source surface, in its frame.")
     pT, nT, jT = PrepareTarget(target, config)
     tree = cKDTree(pT)
+    placement = None
+    if config.alignment.place_joints_from_surface:
+        placement = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
+        jT = placement.joints
     alignments = AlignSegments(pS, jS, pT, jT, config.alignment, n_T=nT)
     alignments = RefineElbowAlongAxes(alignments, pS, jS, tree, config.alignment)
     # The path rides along as extra graph vertices that take no part in the alignment term.
@@ -138,8 +153,41 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     path_def = nr.deformed[len(pS):] if np.all(np.isfinite(nr.deformed)) else v[len(pS):]
     q, n = SnapToSurface(path_def, pT, jT, k, tree)
     q0, _ = SnapToSurface(v[len(pS):], pT, jT, k, tree)
+    keep, c_w, c_s = _InsideVisibleArm(q, pT, jT, config.probe.clip_margin_m)
+    message = nr.message
+    if c_w or c_s:
+        if keep.sum() < 2:
+            raise DrakeUsError("the whole path lands past the end of the visible arm surface: "
+                               "check the joints and the cloud.")
+        where = " and ".join(x for x in (f"{c_w} past the wrist end" if c_w else "",
+                                         f"{c_s} past the shoulder end" if c_s else "") if x)
+        clip = (f"{c_w + c_s} of {len(q)} path points clipped ({where} of the visible arm "
+                "surface)")
+        _log.warning("registration: %s", clip)
+        message = f"{message}; {clip}"
+    q, n, q0 = q[keep], n[keep], q0[keep]
     poses = ProbePoses(q, n, config.probe.smoothing_sigma_m)
     dt = time.perf_counter() - t0
-    _log.info("registration: %s (%d rounds, %d iterations, %.2f s)", nr.message, nr.rounds,
+    _log.info("registration: %s (%d rounds, %d iterations, %.2f s)", message, nr.rounds,
               nr.iterations, dt)
-    return RegistrationResult(q, n, poses, q0, alignments, nr, nr.converged, nr.message, dt)
+    return RegistrationResult(q, n, poses, q0, alignments, nr, nr.converged, message, dt,
+                              np.flatnonzero(keep), c_w, c_s, placement)
+
+
+def _InsideVisibleArm(q: np.ndarray, p_T: np.ndarray, joints: dict, margin_m: float):
+    """``(keep (K,) bool, clipped past the wrist, clipped past the shoulder)``: path points ``q``
+    farther than ``margin_m`` inside the target surface's ends along the end segments' axes
+    (the joint lines), only at the path's two ends (a path does not come back)."""
+    keep = np.ones(len(q), bool)
+    counts = []
+    for far, near in (("wrist", "elbow"), ("shoulder", "elbow")):
+        a = joints[far] - joints[near]
+        a /= np.linalg.norm(a)
+        end = np.percentile((p_T - joints[far]) @ a, 99.9)
+        out = (q - joints[far]) @ a > end - margin_m
+        # Only a run at the path's end on that side is clipped.
+        order = np.arange(len(q)) if far == "shoulder" else np.arange(len(q))[::-1]
+        run = np.cumprod(out[order]).astype(bool)
+        keep[order[run]] = False
+        counts.append(int(run.sum()))
+    return keep, counts[0], counts[1]

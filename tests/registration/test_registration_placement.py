@@ -1,0 +1,91 @@
+"""Along-arm placement (issue 14): joints placed from the cloud, the pointwise figure, clipping."""
+
+import numpy as np
+import pytest
+
+from drake_us.registration.alignment import PlaceJointsFromSurface
+from drake_us.registration.atlas_source import ArmModelOf, AtlasSource, SkinTrajectory
+from drake_us.registration.config import RegistrationConfig
+from drake_us.registration.evaluation import MakeCase, Pointwise, PointwiseTruth, SegmentFraction
+from drake_us.registration.register import ArmCloud, PrepareSource, PrepareTarget, RegisterArm
+
+
+@pytest.fixture(scope="module")
+def analytic():
+    return AtlasSource(kind="analytic")
+
+
+def test_pointwise_truth_of_the_atlas_on_itself_is_its_own_path(analytic):
+    _, path, _ = analytic
+    m = ArmModelOf("V1", 180.0)
+    own = PointwiseTruth(path, m, SkinTrajectory(m, skin=m.SampleSkin(1.0e-3)), m)
+    assert Pointwise(path, own).max() < 1.5e-3
+    f = SegmentFraction(m, path)
+    assert np.all(np.diff(f) > -1e-6) and 0.3 < f[0] < 0.4 and 1.9 < f[-1] < 2.1
+
+
+def test_pointwise_sees_a_slide_along_the_arm_that_cross_track_does_not(analytic):
+    _, path, traj = analytic
+    m = ArmModelOf("V1", 180.0)
+    own = PointwiseTruth(path, m, traj, m)
+    slid = path + np.array([0.01, 0.0, 0.0])  # 1 cm along the straight arm's axis (+x)
+    assert np.allclose(Pointwise(slid, own).mean(), 0.01, atol=1.5e-3)
+
+
+@pytest.mark.parametrize("angle", [120.0, 150.0])
+def test_joints_placed_from_the_cloud_beat_the_detected_ones(analytic, angle):
+    source, _, _ = analytic
+    config = RegistrationConfig()
+    pS, _, jS = PrepareSource(source, config)
+    case = MakeCase("V3", angle, seed=7, joint_error_m=0.012)
+    pT, _, jT = PrepareTarget(case.target, config)
+    placed = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
+    true = case.model.landmarks_A
+    for name, (a, b) in (("shoulder", ("shoulder", "elbow")), ("elbow", ("shoulder", "elbow")),
+                         ("wrist", ("elbow", "wrist"))):
+        d = true[b] - true[a]
+        d /= np.linalg.norm(d)
+        err = abs((placed.joints[name] - true[name]) @ d)
+        assert err < 5e-3, (name, err, placed.evidence)
+    assert placed.evidence["elbow"].startswith("bend")
+    assert placed.evidence["wrist"] == "visible end"
+
+
+def test_straight_arm_keeps_the_detected_elbow(analytic):
+    source, _, _ = analytic
+    config = RegistrationConfig()
+    pS, _, jS = PrepareSource(source, config)
+    case = MakeCase("V2", 180.0, seed=2)
+    pT, _, jT = PrepareTarget(case.target, config)
+    placed = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
+    assert placed.evidence["elbow"] == "detected"
+    assert np.allclose(placed.joints["elbow"], jT["elbow"])
+
+
+def test_path_is_clipped_at_the_end_of_the_visible_arm_and_says_so(analytic):
+    source, path, _ = analytic
+    case = MakeCase("V4", 140.0, seed=5)
+    m = case.model
+    # The camera sees the forearm only up to 4 cm before the wrist (a sleeve, the view's edge).
+    w, e = m.landmarks_A["wrist"], m.landmarks_A["elbow"]
+    a = (w - e) / np.linalg.norm(w - e)
+    keep = (case.target.points - w) @ a < -0.04
+    target = ArmCloud(case.target.points[keep], case.target.joints)
+    r = RegisterArm(source, target, path)
+    assert r.converged, r.message
+    assert r.clipped_wrist > 5 and r.clipped_shoulder == 0
+    assert "clipped" in r.message and "wrist" in r.message
+    assert len(r.path_T) == len(r.kept) == len(path) - r.clipped_wrist
+    assert np.all(np.diff(r.kept) == 1) and r.kept[0] == 0
+    end = np.percentile((target.points - w) @ a, 99.9)
+    assert np.all((r.path_T - w) @ a <= end)
+
+
+def test_the_bent_volunteer_meets_the_pointwise_bound(analytic):
+    source, path, _ = analytic
+    case = MakeCase("V6", 140.0, seed=64)
+    r = RegisterArm(source, case.target, path)
+    assert r.converged, r.message
+    own = PointwiseTruth(path[r.kept], ArmModelOf("V1", 180.0), case.truth, case.model)
+    e = Pointwise(r.path_T, own)
+    assert e.mean() <= 5e-3, f"pointwise mean {e.mean() * 1e3:.2f} mm"
