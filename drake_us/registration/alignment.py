@@ -213,9 +213,6 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         m_u, a_u = _LineFit(cu, a_u)
         m_f, a_f = _LineFit(cf, a_f)
         c = float(a_u @ a_f)
-        sin_b = np.sqrt(max(0.0, 1.0 - c * c))
-        if sin_b <= np.sin(np.deg2rad(2.0)):
-            break
         # The crossing in the plane the arm lies in (normal: the seen side's bulge direction,
         # the thin axis of both cores): the upper arm's surface lies higher than the forearm's,
         # and a 3D closest point of the two tilted lines would mix that height into the
@@ -227,12 +224,20 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         pu, pf = P @ a_u, P @ a_f
         pu, pf = pu / np.linalg.norm(pu), pf / np.linalg.norm(pf)
         cp = float(pu @ pf)
+        # The bend in that plane (the segments' tilts towards the table, from their taper, are
+        # no bend); below joint_min_bend_deg the crossing says little and the detected elbow
+        # stays.
+        sin_b = np.sqrt(max(0.0, 1.0 - cp * cp))
+        if sin_b <= np.sin(np.deg2rad(config.joint_min_bend_deg)):
+            break
         # m_u + s pu ~ m_f + t pf within the plane.
         w0 = P @ (m_u - m_f)
         s_b, t_b = np.linalg.solve(np.array([[1.0, -cp], [cp, -1.0]]), [-(w0 @ pu), -(w0 @ pf)])
         s_b, t_b = s_b / (pu @ a_u), t_b / (pf @ a_f)  # back to lengths along the 3D axes
         s_d = (det["elbow"] - m_u) @ a_u
         t_d = (det["elbow"] - m_f) @ a_f
+        if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_end_gate_m:
+            break  # the crossing is far from the detected elbow: a bad fit, not the elbow
         sb = config.joint_line_sigma_m / sin_b
         ds = _Fuse(s_d, s_b, sj, sb) - s_d
         dt = _Fuse(t_d, t_b, sj, sb) - t_d

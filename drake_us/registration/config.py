@@ -93,11 +93,14 @@ class AlignmentConfig:
     # uncertainties (m, one sigma): the detected joints ...
     place_joints_from_surface: bool = True
     joint_detection_sigma_m: float = 0.010
-    # ... the axis lines' offset (the elbow's along-axis sigma is this over sin(bend)) ...
+    # ... the axis lines' offset (the elbow's along-axis sigma is this over sin(bend); below
+    # joint_min_bend_deg the detected elbow stays) ...
     joint_line_sigma_m: float = 0.0015
+    joint_min_bend_deg: float = 8.0
     # ... a visible end (the atlas's skin reaches as far past its joints as the target's) ...
     joint_end_sigma_m: float = 0.003
-    # ... and an end that would move its joint by more than this is a cut, not the arm's end.
+    # ... and an end (or an axes' crossing) that would move its joint by more than this is a cut
+    # or a bad fit, not the arm's end (or elbow).
     joint_end_gate_m: float = 0.04
     # Clamp of each per-axis scale factor (a factor outside it means bad joints or a bad cloud).
     min_scale: float = 0.6

@@ -117,5 +117,7 @@ def MakeSyntheticCase(elbow_deg: float = 140.0, seed: int = 0, *, num_target: in
     pS, nS = src.Surface(num_source, rng)
     tgt = SyntheticArm(elbow_deg=elbow_deg, **TARGET_ARM)
     pT, _ = tgt.Surface(num_target, rng, visible_only=True, noise_m=0.001)
-    return (ArmCloud(pS, src.Joints(), nS), src.PathPoints(100),
+    # The source path stops short of the synthetic arm's cut end (which is at the wrist), as the
+    # atlas's stops short of its skin's end: a path point at the very end would be clipped.
+    return (ArmCloud(pS, src.Joints(), nS), src.PathPoints(100, end=0.95),
             ArmCloud(pT, Perturb(tgt.Joints(), rng, 0.01)), tgt.PathPoints(3000, start=0.2, end=1.05))

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -12,7 +14,8 @@ from drake_us.registration.register import PrepareSource, PrepareTarget
 @pytest.fixture(scope="module")
 def aligned():
     config = RegistrationConfig()
-    source, _, _ = AtlasSource()
+    # The analytic atlas: the same subject's exact skin, so a same-subject overlay is exact.
+    source, _, _ = AtlasSource(kind="analytic")
     case = MakeCase("V1", 120.0, seed=0, noise_m=0.0, joint_error_m=0.0)
     pS, _, jS = PrepareSource(source, config)
     pT, nT, jT = PrepareTarget(case.target, config)
@@ -57,7 +60,9 @@ def test_elbow_slide_is_recovered_from_the_surface(aligned):
         moved[seg] = SegmentAlignment(seg, M, al[seg].scales, al[seg].F_S, al[seg].F_T)
     before = _ElbowAlongAxis(moved, jS, d, elbow_true)
     assert min(abs(v) for v in before.values()) > 7e-3  # the slide is there to be undone
-    back = RefineElbowAlongAxes(moved, pS, jS, cKDTree(pT), config.alignment)
+    # The slide search is off by default (the joints are placed from the cloud instead).
+    cfg = dataclasses.replace(config.alignment, elbow_search_m=0.016)
+    back = RefineElbowAlongAxes(moved, pS, jS, cKDTree(pT), cfg)
     after = _ElbowAlongAxis(back, jS, d, elbow_true)
     for seg in ("upperarm", "forearm"):
         assert abs(after[seg]) < 5e-3, (seg, before[seg], after[seg])
