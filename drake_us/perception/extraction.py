@@ -96,7 +96,7 @@ class ArmExtractionConfig:
     # How far the upper-arm path continues past the shoulder joint pixel, m: a detector's
     # shoulder (the medial axis's end) lies a few centimetres inside the arm's end, and the
     # registration reads the shoulder's position from where the skin ends.
-    shoulder_extension_m: float = 0.06
+    shoulder_extension_m: float = 0.10
     # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48

@@ -236,7 +236,7 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         s_b, t_b = s_b / (pu @ a_u), t_b / (pf @ a_f)  # back to lengths along the 3D axes
         s_d = (det["elbow"] - m_u) @ a_u
         t_d = (det["elbow"] - m_f) @ a_f
-        if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_end_gate_m:
+        if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_bend_gate_m:
             break  # the crossing is far from the detected elbow: a bad fit, not the elbow
         sb = config.joint_line_sigma_m / sin_b
         ds = _Fuse(s_d, s_b, sj, sb) - s_d

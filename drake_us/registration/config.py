@@ -26,7 +26,9 @@ class InputConfig:
     max_path_distance_m: float = 0.02
     # Voxel size (m) the source is reduced to before the deformation graph is built; the source's
     # mean kNN edge length is then about this, which fixes the node radius (see NonRigidConfig).
-    source_voxel_m: float = 0.003
+    # 4 mm (was 3): a third fewer graph vertices; with node_radius_factor 3.75 the node radius
+    # stays about 15 mm, and the volunteer benchmark's errors do not grow (issue 14).
+    source_voxel_m: float = 0.004
     # Voxel size (m) the target is reduced to for nearest-point queries; 0 keeps every point.
     target_voxel_m: float = 0.0015
     # Direction in the source frame that faced the camera when the source was imaged. For the
@@ -97,11 +99,14 @@ class AlignmentConfig:
     # joint_min_bend_deg the detected elbow stays) ...
     joint_line_sigma_m: float = 0.0015
     joint_min_bend_deg: float = 8.0
+    # ... and a crossing farther than this (m) along either axis from the detected elbow is a bad
+    # fit (a short or cut segment), not the elbow ...
+    joint_bend_gate_m: float = 0.025
     # ... a visible end (the atlas's skin reaches as far past its joints as the target's) ...
     joint_end_sigma_m: float = 0.003
-    # ... and an end (or an axes' crossing) that would move its joint by more than this is a cut
-    # or a bad fit, not the arm's end (or elbow).
-    joint_end_gate_m: float = 0.04
+    # ... and an end that would move its joint by more than this is a cut, not the arm's end (the
+    # medial-axis detector's shoulder lies up to about 6 cm inside the arm's end).
+    joint_end_gate_m: float = 0.08
     # Clamp of each per-axis scale factor (a factor outside it means bad joints or a bad cloud).
     min_scale: float = 0.6
     max_scale: float = 1.6
@@ -119,13 +124,14 @@ class NonRigidConfig:
 
     # The alignment term uses one source point per cell of this size (m); 0 = every point. The
     # deformation graph is still built on every point.
-    data_voxel_m: float = 0.0
+    data_voxel_m: float = 0.0045
     # Neighbours per point in the source's kNN graph, on which geodesic distances are taken.
     knn: int = 8
     # Node sampling radius R = node_radius_factor x mean kNN edge length. Fast_RNRR's default is 5
-    # (kept here: with the 3 mm source voxel, R ~ 17 mm, ~275 nodes on the one-sided arm); the
-    # paper's arm code used 20 (about 26 mm, ~42 nodes on the forearm). Converges for 5..20.
-    node_radius_factor: float = 5.0
+    # (with a 3 mm source voxel, R ~ 17 mm); 3.75 on the 4 mm voxel keeps R about 15 mm at a
+    # third fewer vertices; the paper's arm code used 20 (about 26 mm, ~42 nodes on the
+    # forearm).
+    node_radius_factor: float = 3.75
     # A point is influenced by every node within weight_radius_factor x R (geodesic), with weight
     # (1 - (d / (weight_radius_factor R))^2)^3, normalised per point.
     weight_radius_factor: float = 2.0

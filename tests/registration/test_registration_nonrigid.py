@@ -60,7 +60,8 @@ def test_converges_on_partial_one_sided_arm_at_large_node_radius(half_arm, k):
     target = dense[:15000] + rng.normal(0, 1e-3, (15000, 3))
     hole = np.linalg.norm(target[:, :2] - [0.42, 0.02], axis=1) < 0.03  # a hole in the view
     target = target[~hole]
-    cfg = NonRigidConfig(node_radius_factor=k)
+    # Every source point in the alignment term (the subsampled term is for speed, not this test).
+    cfg = NonRigidConfig(node_radius_factor=k, data_voxel_m=0.0)
     r = RegisterNonRigid(p, p, target, cfg, v_normals=n)
     assert r.converged, r.message
     assert np.all(np.isfinite(r.deformed))

@@ -66,14 +66,18 @@ def test_path_is_clipped_at_the_end_of_the_visible_arm_and_says_so(analytic):
     source, path, _ = analytic
     case = MakeCase("V4", 140.0, seed=5)
     m = case.model
-    # The camera sees the forearm only up to 4 cm before the wrist (a sleeve, the view's edge).
+    # The camera sees the forearm only up to 8 cm before the wrist (a sleeve, the view's edge):
+    # too far from the detected wrist to be read as the arm's end (joint_end_gate_m), so the
+    # wrist stays where it was detected and the path's end is clipped. (A cut within the gate
+    # would be taken for the arm's end and the path placed on what is seen.)
     w, e = m.landmarks_A["wrist"], m.landmarks_A["elbow"]
     a = (w - e) / np.linalg.norm(w - e)
-    keep = (case.target.points - w) @ a < -0.04
+    keep = (case.target.points - w) @ a < -0.08
     target = ArmCloud(case.target.points[keep], case.target.joints)
     r = RegisterArm(source, target, path)
     assert r.converged, r.message
-    assert r.clipped_wrist > 5 and r.clipped_shoulder == 0
+    assert r.placement.evidence["wrist"] == "detected"
+    assert r.clipped_wrist > 20 and r.clipped_shoulder == 0
     assert "clipped" in r.message and "wrist" in r.message
     assert len(r.path_T) == len(r.kept) == len(path) - r.clipped_wrist
     assert np.all(np.diff(r.kept) == 1) and r.kept[0] == 0
