@@ -60,6 +60,10 @@ class RegisteredVolunteer:
     # The registration's target (cloud, normals, joints in B) and the result itself.
     target: object = None
     result: object = None
+    # (K', 3) in B: for each kept path point, the point of truth_B at the same fraction of the
+    # same segment (registration.evaluation.PointwiseTruth), for the pointwise error; None with
+    # a user's atlas (its material coordinates are unknown).
+    pointwise_truth_B: np.ndarray | None = None
 
 
 def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
@@ -107,7 +111,15 @@ def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
 
     scenario = LoadScenario(filename=DEFAULT_SCENARIO_FILE, scenario_name="SimScan")
     X_WA = scenario.patient.X_WA.GetDeterministicValue()
-    truth_A = SkinTrajectory(ArmModel(GetSubject(subject), elbow_deg))
+    model = ArmModel(GetSubject(subject), elbow_deg)
+    truth_A = SkinTrajectory(model)
+    own_B = None
+    if atlas_dir is None:
+        from drake_us.registration.atlas_source import ATLAS_SUBJECT, ArmModelOf
+        from drake_us.registration.evaluation import PointwiseTruth
+
+        own_B = _ToBase(X_WA, PointwiseTruth(path_S[result.kept], ArmModelOf(ATLAS_SUBJECT, 180.0),
+                                             truth_A, model))
     return RegisteredVolunteer(
         subject=subject, elbow_deg=float(elbow_deg), patient_sdf=work_dir / "patient.sdf",
         poses_B=result.poses_T, path_B=result.path_T, converged=bool(result.converged),
@@ -117,7 +129,7 @@ def RegisterVolunteer(subject: str, elbow_deg: float, work_dir: "str | Path", *,
         masks={"forearm": target.forearm_mask, "upperarm": target.upperarm_mask},
         true_masks={"forearm": frame.forearm_truth, "upperarm": frame.upperarm_truth},
         target_points=int(len(p_B)), perception_s=perception_s, registration_s=result.seconds,
-        target=cloud, result=result)
+        target=cloud, result=result, pointwise_truth_B=own_B)
 
 
 def PipelineTrajectory(subject: str, elbow_deg: float, work_dir: "str | Path", *,

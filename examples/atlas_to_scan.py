@@ -59,7 +59,7 @@ def Run(args) -> dict:
     from drake_us.paths import DEFAULT_SCENARIO_FILE
     from drake_us.planning.path import PosesFromArray
     from drake_us.planning.scan_plan import PlanScan, ScanConfig
-    from drake_us.registration.evaluation import CrossTrack
+    from drake_us.registration.evaluation import CrossTrack, Pointwise
     from drake_us.scan_diagram import MakeScanDiagram
     from drake_us.scenario import LoadScenario
     from drake_us.volunteer_scan import RegisterVolunteer, WidenWorkspaceToPath
@@ -80,10 +80,18 @@ def Run(args) -> dict:
         raise DrakeUsError(f"registration did not converge ({case.message}); not scanning")
     np.savetxt(out / "poses.csv", case.poses_B, delimiter=",", header="x,y,z,qw,qx,qy,qz",
                comments="")
-    # Truth: the volunteer's own trajectory (skin above its radial/brachial centreline) in B.
+    # Truth: the volunteer's own trajectory (the skin point nearest each point of its
+    # brachial/radial centreline) in B; pointwise: each point against the truth's point at the
+    # same fraction of the same segment (where the atlas puts it relative to the joints).
     cross = CrossTrack(case.path_B, case.truth_B)
     figures["cross_track_mean_mm"] = round(float(cross.mean() * 1e3), 2)
     figures["cross_track_max_mm"] = round(float(cross.max() * 1e3), 2)
+    pointwise = Pointwise(case.path_B, case.pointwise_truth_B)
+    figures["pointwise_mean_mm"] = round(float(pointwise.mean() * 1e3), 2)
+    figures["pointwise_max_mm"] = round(float(pointwise.max() * 1e3), 2)
+    figures["path_points_clipped"] = int(case.result.clipped_wrist + case.result.clipped_shoulder)
+    if figures["path_points_clipped"]:
+        print(f"atlas_to_scan: {case.message}", file=sys.stderr)
     if args.no_scan:
         return figures
 

@@ -2,7 +2,9 @@
 
 import pytest
 
-from drake_us.registration.evaluation import AtlasSource, CrossTrack, MakeCase
+from drake_us.registration.atlas_source import ArmModelOf
+from drake_us.registration.evaluation import (AtlasSource, CrossTrack, MakeCase, Pointwise,
+                                             PointwiseTruth)
 from drake_us.registration.register import RegisterArm
 
 SUBJECTS = ("V1", "V2", "V3", "V4", "V5", "V6")
@@ -19,18 +21,21 @@ def _Run(atlas, subject, angle):
     case = MakeCase(subject, angle, seed=10 * SUBJECTS.index(subject) + int(angle))
     r = RegisterArm(source, case.target, path)
     assert r.converged, r.message
-    return CrossTrack(r.path_T, case.truth), CrossTrack(r.initial_path_T, case.truth)
+    own = PointwiseTruth(path[r.kept], ArmModelOf("V1", 180.0), case.truth, case.model)
+    return CrossTrack(r.path_T, case.truth), Pointwise(r.path_T, own)
 
 
-def test_one_volunteer_meets_the_cross_track_acceptance(atlas):
-    e, _ = _Run(atlas, "V2", 120.0)
+def test_one_volunteer_meets_the_cross_track_and_pointwise_acceptance(atlas):
+    e, pw = _Run(atlas, "V2", 120.0)
     assert e.mean() <= 2.0e-3 and e.max() <= 5.0e-3
+    assert pw.mean() <= 5.0e-3, f"pointwise mean {pw.mean() * 1e3:.2f} mm"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("angle", [120.0, 140.0, 160.0])
 @pytest.mark.parametrize("subject", SUBJECTS)
 def test_all_volunteers_meet_the_cross_track_acceptance(atlas, subject, angle):
-    e, _ = _Run(atlas, subject, angle)
+    e, pw = _Run(atlas, subject, angle)
     assert e.mean() <= 2.0e-3, f"mean {e.mean() * 1e3:.2f} mm"
     assert e.max() <= 5.0e-3, f"max {e.max() * 1e3:.2f} mm"
+    assert pw.mean() <= 8.0e-3, f"pointwise mean {pw.mean() * 1e3:.2f} mm"
