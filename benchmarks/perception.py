@@ -1,7 +1,9 @@
 """Perception figures: extraction time per 640 x 576 frame, and (``--station``) the mask IoU table
 over the volunteers at 120/140/160 deg in the simulated station (Drake's VTK renderer), for both
 modes, with the depth noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg
-off vertical. In each row the joints are detected from that depth image (``detected_*``: the
+off vertical; ``--clutter`` the IoU table on 14 cluttered, tilted scenes (CLUTTER_SCENES: boxes,
+bottles and a towel fold beside the arm, the torso at the shoulder, a hand, the camera tilted
+15-30 deg). In each row the joints are detected from that depth image (``detected_*``: the
 medial-axis detector, with its error against the true joints in pixels); the same extraction fed
 the renderer's true joints stands beside it (``truejoints_*``, the old figures). The IoU is
 against the renderer's label image (the upper arm on the elbow's half of the image). A failed
@@ -104,6 +106,59 @@ def _Station(tilt_deg: float = 0.0) -> dict:
     return {f"station{tag}_iou_rows": rows, f"station{tag}_iou_summary": summary}
 
 
+# The cluttered, tilted scenes (issue 14): (elbow deg, camera tilt deg, tilt azimuth deg, clutter
+# objects, torso at the shoulder, hand, seed). Clutter: boxes, bottles and a towel fold beside
+# the arm (SyntheticArmScene's generator, a 12 mm gap at the least).
+CLUTTER_SCENES = (
+    (120, 15, 90, 3, True, False, 1), (120, 25, 60, 4, True, True, 2),
+    (130, 20, 120, 5, True, False, 3), (140, 30, 90, 4, True, True, 4),
+    (140, 15, 45, 6, False, False, 5), (150, 20, 90, 4, True, False, 6),
+    (150, 30, 135, 3, True, True, 7), (160, 25, 90, 5, True, False, 8),
+    (160, 15, 70, 6, True, True, 9), (100, 20, 90, 4, True, False, 10),
+    (110, 30, 100, 5, False, True, 11), (175, 25, 80, 4, True, False, 12),
+    (130, 30, 60, 6, True, True, 13), (145, 20, 110, 5, True, True, 14),
+)
+
+
+def _Clutter() -> dict:
+    """Forearm and upper-arm IoU on the cluttered, tilted synthetic scenes, joints detected by
+    the medial-axis detector from the noisy depth (no truth), robust mode; and with the true
+    joints beside them."""
+    from drake_us.perception.synthetic import LABEL_FOREARM, LABEL_UPPERARM
+
+    rows = []
+    for elbow, tilt, az, n, torso, hand, seed in CLUTTER_SCENES:
+        scene = SyntheticArmScene(elbow_deg=elbow, camera_tilt_deg=tilt, camera_azimuth_deg=az,
+                                  num_clutter=n, torso=torso, hand=hand, seed=seed)
+        frame = RenderSyntheticArm(scene, noise=DepthNoiseModel(),
+                                   rng=np.random.default_rng(seed))
+        half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"],
+                             frame.joints_px["shoulder"])
+        row = dict(elbow_deg=elbow, tilt_deg=tilt, azimuth_deg=az, clutter=n, torso=torso,
+                   hand=hand, seed=seed)
+        try:
+            detected = MedialAxisKeypoints(frame.intrinsics).Detect(frame.depth_m).Require()
+        except DrakeUsError:
+            detected = None
+        for kind, joints in (("detected", detected), ("truejoints", frame.joints_px)):
+            fo = up = 0.0
+            if joints is not None:
+                try:
+                    r = ExtractArm(frame.depth_m, frame.intrinsics, joints)
+                    fo = MaskIoU(r.forearm_mask, frame.labels == LABEL_FOREARM)
+                    up = MaskIoU(r.upperarm_mask & half,
+                                 (frame.labels == LABEL_UPPERARM) & half)
+                except DrakeUsError:
+                    pass
+            row[f"{kind}_forearm"] = round(float(fo), 4)
+            row[f"{kind}_upperarm_half"] = round(float(up), 4)
+        rows.append(row)
+    keys = [k for k in rows[0] if k.endswith(("_forearm", "_upperarm_half"))]
+    summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),
+                   "min": round(float(np.min([r[k] for r in rows])), 4)} for k in keys}
+    return {"clutter_iou_rows": rows, "clutter_iou_summary": summary}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=20)
@@ -112,8 +167,12 @@ def main() -> None:
     parser.add_argument("--tilt-deg", type=float, default=None,
                         help="with --station: also a table with the camera turned this far about "
                              "the arm's long axis (30 = the brief's worst case)")
+    parser.add_argument("--clutter", action="store_true",
+                        help="also the cluttered, tilted synthetic scenes (CLUTTER_SCENES)")
     args = parser.parse_args()
     out = {"frame": "640x576", **_Timing(args.repeats)}
+    if args.clutter:
+        out.update(_Clutter())
     if args.station:
         out.update(_Station())
         if args.tilt_deg:

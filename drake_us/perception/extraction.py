@@ -89,10 +89,10 @@ class ArmExtractionConfig:
     elbow_extension_m: float = 0.03
     # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
     # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees
-    # its end face). Far enough that a wrist detected a centimetre or two short still leaves the
-    # arm's end in the mask: registration reads the wrist's position from where the skin ends
-    # (seeds past it lie on the table and span nothing in robust mode).
-    wrist_extension_m: float = 0.05
+    # its end face); registration reads the wrist's position from where the skin ends. Not
+    # further: past a real wrist lies the hand (5 cm cost 0.03 of forearm IoU on the cluttered
+    # scenes with a hand).
+    wrist_extension_m: float = 0.03
     # How far the upper-arm path continues past the shoulder joint pixel, m: a detector's
     # shoulder (the medial axis's end) lies a few centimetres inside the arm's end, and the
     # registration reads the shoulder's position from where the skin ends.

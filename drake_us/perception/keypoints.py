@@ -206,6 +206,9 @@ class MedialAxisConfig:
     max_slope_m_per_px: float = 0.0025
     # The elbow is searched at least this fraction of the axis length away from either end.
     end_fraction: float = 0.15
+    # A part beyond the forearm's narrowest point wider than this many times that width is a
+    # hand: the wrist is put at the narrowest point.
+    hand_width_ratio: float = 1.3
 
 
 class MedialAxisKeypoints:
@@ -275,6 +278,16 @@ class MedialAxisKeypoints:
         if np.nanmedian(top[:k]) > np.nanmedian(top[k:]):
             path, k = path[::-1], len(path) - 1 - k
         wrist, elbow, shoulder = path[0], path[k], path[-1]
+        # A hand beyond the wrist continues the blob, and the axis's end lies on it: the wrist
+        # is where the forearm is narrowest, with the hand widening again past it. Search the
+        # distal half of the forearm part for the narrowest (smoothed) width; take it when the
+        # part beyond it is clearly wider (a flat hand is about 1.5 times the wrist's width).
+        w_fore = ndimage.uniform_filter1d(dist[path[:k, 0].astype(int),
+                                               path[:k, 1].astype(int)], 9)
+        half = max(2, k // 2)
+        i = int(np.argmin(w_fore[:half]))
+        if i > 4 and w_fore[:i].max() > c.hand_width_ratio * w_fore[i]:
+            wrist = path[i]
         uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
         return JointKeypoints(pixels={"wrist": uv(wrist), "elbow": uv(elbow),
                                       "shoulder": uv(shoulder)},

@@ -132,3 +132,41 @@ def test_register_without_source_uses_the_atlas(tmp_path):
     # The atlas path landed on this volunteer's own trajectory (the acceptance bound).
     cross = CrossTrack(data[:, :3], case.truth)
     assert cross.mean() < 2e-3 and cross.max() < 5e-3, (cross.mean(), cross.max())
+
+
+def _AnalyticAtlasFolder(d):
+    """An atlas folder in the ``drake-us atlas`` layout from the analytic V1 model (no pipeline
+    run: the layout and the loader are under test, not the pipeline)."""
+    from drake_us.atlas.pipeline import AtlasData, SaveAtlas
+    from drake_us.atlas.pipeline.trajectory import NearestSkinPoints
+    from drake_us.registration.atlas_source import ArmModelOf
+
+    m = ArmModelOf("V1", 180.0)
+    p, n = m.SampleSkin(1.5e-3)
+    vessels = {"radial": m.VesselCenterline("radial_artery", 1e-3),
+               "brachial": m.VesselCenterline("brachial_artery", 1e-3)}
+    parts = [NearestSkinPoints(c[:, :3], p, n)[0] for c in vessels.values()]
+    names = np.array([v for v, c in vessels.items() for _ in range(len(c))], dtype=object)
+    SaveAtlas(d, AtlasData(skin_points=p, skin_normals=n, landmarks=m.landmarks_A,
+                           vessels=vessels, trajectory=np.vstack(parts),
+                           trajectory_vessel=names))
+    return d
+
+
+def test_register_from_a_users_atlas_folder(tmp_path, capsys):
+    from drake_us.registration.evaluation import MakeCase
+
+    atlas = _AnalyticAtlasFolder(tmp_path / "atlas")
+    case = MakeCase("V3", 140.0, seed=3, num_points=12000)
+    WriteCloudPly(tmp_path / "T.ply", case.target.points)
+    WriteJointsJson(tmp_path / "TJ.json", case.target.joints)
+    out = tmp_path / "OUT.csv"
+    assert main(["register", "--atlas", str(atlas), "--target", str(tmp_path / "T.ply"),
+                 "--target-joints", str(tmp_path / "TJ.json"), "--out", str(out)]) == 0
+    poses = np.loadtxt(out, delimiter=",", skiprows=1)
+    e = CrossTrack(poses[:, :3], case.truth)
+    assert e.mean() < 2.5e-3, f"cross-track mean {e.mean() * 1e3:.2f} mm"
+    # --atlas and --source exclude each other, in one line.
+    assert main(["register", "--atlas", str(atlas), "--source", str(tmp_path / "T.ply"),
+                 "--target", str(tmp_path / "T.ply"), "--target-joints",
+                 str(tmp_path / "TJ.json"), "--out", str(out)]) == 2
