@@ -89,8 +89,14 @@ class ArmExtractionConfig:
     elbow_extension_m: float = 0.03
     # How far the forearm path starts before the wrist joint centre, m: the forearm's skin goes on
     # past the joint centre (the patient model's forearm ends 20 mm past it; a tilted camera sees
-    # its end face).
+    # its end face); registration reads the wrist's position from where the skin ends. Not
+    # further: past a real wrist lies the hand (5 cm cost 0.03 of forearm IoU on the cluttered
+    # scenes with a hand).
     wrist_extension_m: float = 0.03
+    # How far the upper-arm path continues past the shoulder joint pixel, m: a detector's
+    # shoulder (the medial axis's end) lies a few centimetres inside the arm's end, and the
+    # registration reads the shoulder's position from where the skin ends.
+    shoulder_extension_m: float = 0.10
     # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
@@ -397,16 +403,17 @@ def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
 
 
 def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
-               config: ArmExtractionConfig | None = None) -> ArmExtraction:
+               config: ArmExtractionConfig | None = None, *, clean: bool = True) -> ArmExtraction:
     """Finds the forearm and upper-arm surface in one depth image.
 
     depth_m: (H, W) metres along +z of camera C (NaN/0/inf invalid); joints_px: ``shoulder``,
     ``elbow``, ``wrist`` -> pixel (u, v). Raises DrakeUsError for input that cannot hold an arm.
+    ``clean=False``: ``depth_m`` is already ``CleanDepth``'s output (float32, NaN = invalid).
     """
     config = config or ArmExtractionConfig()
     if config.mode not in ("robust", "paper"):
         raise DrakeUsError(f"Unknown extraction mode '{config.mode}' (robust or paper).")
-    depth = CleanDepth(depth_m)
+    depth = CleanDepth(depth_m) if clean else depth_m
     intrinsics.CheckImage(depth, "depth image")
     joints = CheckJoints(joints_px, intrinsics)
     valid = np.isfinite(depth)
@@ -442,7 +449,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
                           before_px=config.wrist_extension_m * px_per_m,
                           after_px=ext_px, **common)
     upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
-                           after_px=0.0, **common)
+                           after_px=config.shoulder_extension_m * px_per_m, **common)
     side = _SideOfBisector(depth.shape, e, w, s)
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).
     fore_mask = _Polygon(fore, depth.shape) & side
