@@ -84,3 +84,40 @@ def PlaceholderArmTopPath(X_WA: RigidTransform, *, start_x_m: float = 0.06,
     n = max(int(round(abs(end_x_m - start_x_m) / spacing_m)), 1) + 1
     return [X_WA @ RigidTransform(R_AP, [x, 0.0, height_m])
             for x in np.linspace(start_x_m, end_x_m, n)]
+
+
+def LimitBeamTilt(poses: list[RigidTransform], max_tilt_rad: float,
+                  up_W=(0.0, 0.0, 1.0)) -> tuple[list[RigidTransform], int]:
+    """Probe poses X_WP whose beam (+z of P) leans more than ``max_tilt_rad`` away from straight
+    down (-``up_W``) turned back toward it about their own y axis, the smallest turn that does
+    it; positions unchanged. Returns the poses and how many were turned.
+
+    Why about y: y of P is the elevation direction (along the path), so the turn keeps the image
+    plane (x, z of P) where it was: the artery the pose was aimed at stays in the image, moved
+    sideways, which the centering takes up. Where the paper's rule (the skin point nearest the
+    artery, beam along the skin normal) aims the beam at the arm's flank, as on the brachial
+    artery high on the upper arm, the station's iiwa cannot reach the hover pose 10 cm out along
+    the beam; this is the reach the rule gives up first.
+    """
+    up = np.asarray(up_W, float) / np.linalg.norm(up_W)
+    cos_max = float(np.cos(max_tilt_rad))
+    out, turned = [], 0
+    for X in poses:
+        R = X.rotation().matrix()
+        # Beam after a turn a about y: z' = x sin a + z cos a; its downness f(a) = -(z' . up)
+        # = A cos(a - phi).
+        x_up, z_up = float(R[:, 0] @ up), float(R[:, 2] @ up)
+        A, phi = float(np.hypot(x_up, z_up)), float(np.arctan2(-x_up, -z_up))
+        if -z_up >= cos_max - 1e-12:
+            out.append(X)
+            continue
+        if A <= cos_max:
+            a = phi  # as far down as the plane allows
+        else:
+            d = float(np.arccos(cos_max / A))
+            a = min((phi - d, phi + d), key=abs)
+        c, s = np.cos(a), np.sin(a)
+        R_turn = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        out.append(RigidTransform(RotationMatrix(R @ R_turn), X.translation()))
+        turned += 1
+    return out, turned

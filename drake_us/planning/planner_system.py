@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_us.errors import DrakeUsError
-from drake_us.planning.path import PosesFromArray
+from drake_us.planning.path import LimitBeamTilt, PosesFromArray
 from drake_us.planning.scan_plan import PlanScan, ScanConfig, ScanPlan
 
 _log = logging.getLogger(__name__)
@@ -32,6 +32,8 @@ class PlannerState:
     plan: ScanPlan | None = None
     message: str = "waiting for a registered path"
     planned_at_s: float = float("nan")
+    # How many registered poses were turned back toward the vertical (LimitBeamTilt).
+    turned_poses: int = 0
 
     def __deepcopy__(self, memo):
         # Never changed once made (the planner sets a new one): Drake copies abstract state at
@@ -63,11 +65,15 @@ class ScanPlanner(LeafSystem):
     """
 
     def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None,
-                 lateral_offset_m: float = 0.0, poll_period_s: float = 0.01):
+                 lateral_offset_m: float = 0.0, poll_period_s: float = 0.01,
+                 max_beam_tilt_rad: float | None = None):
         super().__init__()
         # A registration error to inject (tests of the centering): every pose moved this far
         # along its own x axis (across the artery, in the image plane), m.
         self._lateral_offset_m = float(lateral_offset_m)
+        # Beams leaning further from straight down are turned back within their image plane
+        # (planning.path.LimitBeamTilt) before planning; None: as registered.
+        self._max_tilt = max_beam_tilt_rad
         self._scenario = scenario
         self._config = config
         self._force_limit_N = float(force_limit_N)
@@ -101,6 +107,13 @@ class ScanPlanner(LeafSystem):
 
             poses = [RigidTransform(X.rotation(), X.translation() + self._lateral_offset_m
                                     * X.rotation().matrix()[:, 0]) for X in poses]
+        if self._max_tilt is not None:
+            poses, turned = LimitBeamTilt(poses, self._max_tilt)
+            if turned:
+                _log.info("t=%.3f s: %d of %d probe poses turned back to %.0f deg from the vertical "
+                          "within their image plane", context.get_time(), turned, len(poses),
+                          np.degrees(self._max_tilt))
+            new.turned_poses = turned
         try:
             new.plan = PlanScan(self._scenario, poses, self._config,
                                 force_limit_N=self._force_limit_N, ik=self._ik)

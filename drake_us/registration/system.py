@@ -25,6 +25,8 @@ class RegistrationState:
     poses: np.ndarray = dc.field(default_factory=lambda: np.zeros((0, 7)))  # (K, 7) X_BP
     converged: bool = False
     message: str = "no request yet"
+    # (K',) the source path rows the poses belong to (the rest clipped at the arm's ends).
+    kept: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, int))
 
     def __deepcopy__(self, memo):
         # Never changed once made (each request stores a new one); Drake copies abstract state
@@ -115,12 +117,19 @@ class RegistrationSystem(LeafSystem):
             new.message = result.message
             if result.converged:
                 new.poses = result.poses_T
+                new.kept = (np.asarray(result.kept) if result.kept is not None
+                            else np.arange(len(result.poses_T)))
         except DrakeUsError as e:
             new.message = str(e)
         if not new.converged:
             _log.warning("registration request %g failed: %s", request, new.message)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    @property
+    def path_S(self) -> np.ndarray:
+        """(K, 3) the source's path (frame of the source cloud), metres."""
+        return self._path_S
 
     def Held(self, context) -> RegistrationState:
         """The held result (converged, message, poses) in this system's ``context``."""

@@ -78,6 +78,11 @@ class ScanPipelineConfig:
     segmentation_model: str = "ofunet"
     # A checkpoint instead of the shipped weights ("" = shipped).
     segmentation_checkpoint: str = ""
+    # The registered probe poses' beams are turned back toward straight down, within their image
+    # plane, to at most this tilt before planning (planning.path.LimitBeamTilt), deg: where the
+    # paper's rule aims the beam at the arm's flank (the brachial artery high on the upper arm)
+    # the station's iiwa cannot reach the hover pose; the centering takes up the sideways shift.
+    max_beam_tilt_deg: float = 40.0
     # Largest simulated time, s (a stuck scan ends with status "timeout").
     max_sim_s: float = 400.0
     scan: ScanConfig = dataclasses.field(default_factory=ScanConfig)

@@ -275,7 +275,8 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     # Planning, then the trajectory source that waits for the plan.
     c.impedance.target_force_N = c.scan.target_force_N
     planner = builder.AddSystem(ScanPlanner(scenario, c.scan, force_limit_N=c.safety.force_limit_N,
-                                            lateral_offset_m=c.faults.path_lateral_offset_m))
+                                            lateral_offset_m=c.faults.path_lateral_offset_m,
+                                            max_beam_tilt_rad=np.radians(c.max_beam_tilt_deg)))
     builder.Connect(registration.GetOutputPort("probe_path_array"), planner.GetInputPort("probe_path_array"))
     builder.Connect(registration.GetOutputPort("converged"), planner.GetInputPort("converged"))
     robot = MakeRobotModel(scenario)

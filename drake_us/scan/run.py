@@ -7,7 +7,8 @@ the scan is done (or stopped), and writes the run folder::
     RUN/camera/              the frame the plan was made on: color.png, depth.npy (m, NaN
                              invalid), X_BC.yaml
     RUN/registration/        poses.csv (x,y,z,qw,qx,qy,qz of X_BP, base B), truth.csv (the
-                             volunteer's skin trajectory, the paper's rule), cross_track.csv
+                             volunteer's skin trajectory, the paper's rule), errors.csv
+                             (cross-track and pointwise error per pose, m)
     RUN/ultrasound/          the frame folder (frames/, masks/ by the OF-UNet, masks_truth/ of the
                              simulator, frames.csv, image.json, X_PI.yaml)
     RUN/force_log.csv        one row per control tick (drake_us.scan.simulate.WriteForceLog)
@@ -289,6 +290,7 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     # Registration against the volunteer's own skin trajectory.
     held = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
     figures["registration_message"] = held.message
+    figures["poses_turned_to_max_tilt"] = int(pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context)).turned_poses)
     if held.converged and len(held.poses):
         reg = out / "registration"
         reg.mkdir(exist_ok=True)
@@ -297,9 +299,21 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
         truth_B = SkinTrajectory(patient.arm) @ X.rotation().matrix().T + X.translation()
         np.savetxt(reg / "truth.csv", truth_B, delimiter=",", header="x,y,z", comments="")
         cross = CrossTrack(held.poses[:, :3], truth_B)
-        np.savetxt(reg / "cross_track.csv", cross, delimiter=",", header="cross_track_m", comments="")
+        # Pointwise (along the arm as well): each point against the truth's point at the same
+        # place relative to the joints (registration.evaluation.PointwiseTruth).
+        from drake_us.registration.atlas_source import ATLAS_SUBJECT, ArmModelOf
+        from drake_us.registration.evaluation import Pointwise, PointwiseTruth
+
+        own_A = PointwiseTruth(pipe.registration.path_S[held.kept], ArmModelOf(ATLAS_SUBJECT, 180.0),
+                               SkinTrajectory(patient.arm), patient.arm)
+        pointwise = Pointwise(held.poses[:, :3], own_A @ X.rotation().matrix().T + X.translation())
+        np.savetxt(reg / "errors.csv", np.column_stack([cross, pointwise]), delimiter=",",
+                   header="cross_track_m,pointwise_m", comments="")
         figures["cross_track_mean_mm"] = float(cross.mean() * 1e3)
         figures["cross_track_max_mm"] = float(cross.max() * 1e3)
+        figures["along_track_mean_mm"] = float(pointwise.mean() * 1e3)
+        figures["along_track_max_mm"] = float(pointwise.max() * 1e3)
+        figures["path_rows_clipped"] = int(len(pipe.registration.path_S) - len(held.kept))
     if np.any(logs.phase == Phase.SCAN):
         metrics = MeasureScan(scenario, logs)
         figures["force_rms_N"] = metrics.force_rms_N
