@@ -85,7 +85,7 @@ def VolunteerTruth(volunteer: str, elbow_deg: float, cache_dir: "Path | None" = 
     from drake_us.cli import main as drake_us
     from drake_us.paths import CacheDir
 
-    folder = (cache_dir or CacheDir() / "volunteers") / f"{volunteer}_{elbow_deg:g}"
+    folder = (cache_dir or CacheDir() / "volunteers") / f"{volunteer}_{elbow_deg:g}_{_AtlasCodeHash()}"
     if (folder / "vessels" / "radial.csv").is_file():
         return folder
     with contextlib.redirect_stdout(io.StringIO()):
@@ -94,6 +94,18 @@ def VolunteerTruth(volunteer: str, elbow_deg: float, cache_dir: "Path | None" = 
     if rc != 0:
         raise DrakeUsError(f"could not build volunteer {volunteer} at {elbow_deg:g} deg")
     return folder
+
+
+def _AtlasCodeHash() -> str:
+    """8 hex digits of the atlas code (anatomy model and pipeline): a cached volunteer built by
+    other code is rebuilt, not reused."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent / "atlas"
+    digest = hashlib.sha1()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:8]
 
 
 def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipelineConfig | None = None,
