@@ -5,8 +5,8 @@ From an integer label volume (NIfTI, isotropic voxels, affine in mm), a label ma
 
 - the dense skin cloud with outward normals (marching cubes, Taubin-Laplacian smoothing,
   least-squares (MLS) upsampling; ``skin.py``),
-- the radial and brachial artery centerlines with the maximal-inscribed-sphere radius at every
-  point (``centerline.py``),
+- the radial and brachial artery centerlines with the lumen's area-equivalent radius (sub-voxel,
+  normal to the centerline) at every point (``centerline.py``),
 - the template scan trajectory: the nearest skin point of every centerline point with its normal
   (``trajectory.py``),
 
@@ -22,7 +22,11 @@ from drake_us.atlas.pipeline.atlas import (
     LoadAtlasInputs,
     SaveAtlas,
 )
-from drake_us.atlas.pipeline.centerline import ExtractCenterline, MeasureCrossSectionRadii
+from drake_us.atlas.pipeline.centerline import (
+    AreaEquivalentRadii,
+    ExtractCenterline,
+    MeasureCrossSectionRadii,
+)
 from drake_us.atlas.pipeline.io import (
     LANDMARK_NAMES,
     VESSEL_LABEL_NAMES,
@@ -38,6 +42,7 @@ from drake_us.atlas.pipeline.skin import DenseSkinCloud, SkinMeshFromMask
 from drake_us.atlas.pipeline.trajectory import NearestSkinPoints
 
 __all__ = [
+    "AreaEquivalentRadii",
     "AtlasData", "AtlasPipelineConfig", "BuildAtlasFromLabels", "DenseSkinCloud",
     "ExtractCenterline", "GridFromAffine", "LANDMARK_NAMES", "LoadAtlas", "LoadAtlasInputs", "LoadAtlasPipelineConfig",
     "LoadLabelMap", "LoadLabelVolume", "LoadLandmarks", "MeasureCrossSectionRadii",

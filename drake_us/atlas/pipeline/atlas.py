@@ -8,7 +8,8 @@ ours or a user's annotated MRI, and writes the atlas directory:
 ``labels.json``            ``{"name": value}``
 ``landmarks.json``         ``{"shoulder": [x, y, z], "elbow": ..., "wrist": ...}``, metres
 ``skin.ply``               dense skin cloud with outward normals, metres (binary PLY)
-``vessels/radial.csv``     ``x,y,z,radius``, metres, ordered wrist -> elbow (distal first)
+``vessels/radial.csv``     ``x,y,z,radius``, metres, ordered wrist -> elbow (distal first); radius:
+                           the lumen's area-equivalent radius normal to the centerline
 ``vessels/brachial.csv``   ``x,y,z,radius``, metres, ordered elbow -> shoulder (distal first)
 ``trajectory.csv``         ``x,y,z,nx,ny,nz``, one row per centerline point: the radial rows
                            (wrist -> elbow) then the brachial rows (elbow -> shoulder)
@@ -60,6 +61,11 @@ class AtlasPipelineConfig:
     centerline_smooth_m: float = 1.5e-3
     # Gaussian scale of the smoothing of the lumen's ellipticity along the vessel, m.
     ellipse_smooth_m: float = 6.0e-3
+    # Length of vessel whose voxels fix each point's area-equivalent radius, m.
+    radius_window_m: float = 5.0e-3
+    # Scale of the smoothing of the area-equivalent radius along the vessel, m (longer where the
+    # voxels leave the radius free, e.g. along a grid axis).
+    radius_smooth_m: float = 5.0e-3
     # How far outside the label volume's bounding box a landmark may lie, m (catches mm files).
     landmark_margin_m: float = 0.05
     # Seed of the random sampling of the skin mesh (the result is reproducible).
@@ -91,7 +97,8 @@ class AtlasData:
     skin_normals: np.ndarray
     # {"shoulder", "elbow", "wrist"}: (3,) joint centres.
     landmarks: dict[str, np.ndarray]
-    # {"radial", "brachial"}: (M, 4) centerline x, y, z and inscribed-sphere radius, distal first.
+    # {"radial", "brachial"}: (M, 4) centerline x, y, z and the lumen's area-equivalent radius
+    # (sqrt(section area / pi), normal to the centerline, sub-voxel), distal first.
     vessels: dict[str, np.ndarray]
     # (K, 6) trajectory x, y, z, nx, ny, nz: nearest skin point of each centerline point.
     trajectory: np.ndarray
@@ -184,7 +191,9 @@ def BuildAtlasFromLabels(labels: np.ndarray, affine_mm: np.ndarray, label_map: d
         c_V = ExtractCenterline(
             labels == present[vessel], h, spacing_mm=config.centerline_spacing_m * 1e3,
             smooth_mm=config.centerline_smooth_m * 1e3,
-            ellipse_smooth_mm=config.ellipse_smooth_m * 1e3, name=f"{vessel} artery")
+            ellipse_smooth_mm=config.ellipse_smooth_m * 1e3,
+            radius_window_mm=config.radius_window_m * 1e3,
+            radius_smooth_mm=config.radius_smooth_m * 1e3, name=f"{vessel} artery")
         c = np.column_stack([grid.VToWorld_m(c_V[:, :3]), c_V[:, 3] * 1e-3])
         vessels[vessel] = _OrientDistalFirst(c, vessel, landmarks)
 
@@ -230,6 +239,9 @@ def SaveAtlas(out_dir: str | Path, atlas: AtlasData, *, labels: np.ndarray | Non
         "trajectory_order": [v for v in VESSEL_ORDER if v in atlas.vessels],
         "trajectory_rows": {v: int(np.sum(atlas.trajectory_vessel == v)) for v in atlas.vessels},
         "num_skin_points": int(len(atlas.skin_points)),
+        # What the radius column means (before issue 13 it was the maximal inscribed sphere's):
+        # a reader can tell an atlas built by an older pipeline from this one.
+        "vessel_radius": "area_equivalent",
     }
     if affine_mm is not None:
         meta["voxel_size_m"] = io.GridFromAffine(affine_mm).h_mm * 1e-3

@@ -2,7 +2,8 @@
 
 Acceptance (issue 3): the radius measured on the label volume (area-equivalent radius of lumen
 cross-sections perpendicular to the centerline) agrees with the centerline's radius column within
-0.05 mm on average, and with the analytic model radius within 0.08 mm.
+0.05 mm on average, and with the analytic model radius within 0.08 mm. Since issue 13 the radius
+column is the sub-voxel area-equivalent radius, held to 0.02 mm of the analytic tube here.
 """
 
 import numpy as np
@@ -36,13 +37,14 @@ def test_centerline_and_radius_on_bent_tube(radius_mm):
     measured = MeasureCrossSectionRadii(mask, grid.h_mm, c)
     assert not np.any(np.isnan(measured))
     assert np.mean(np.abs(c[:, 3] - measured)) < 0.05
-    assert np.mean(np.abs(c[:, 3] - radius_mm)) < 0.08
+    assert np.mean(np.abs(c[:, 3] - radius_mm)) < 0.02, np.mean(np.abs(c[:, 3] - radius_mm))
     # The cross-section measurement itself is unbiased on the analytic tube.
     assert abs(np.mean(measured) - radius_mm) < 0.03
 
 
-def test_elliptic_lumen_radius_is_the_inscribed_one():
-    """An elliptic lumen's inscribed sphere is its minor half-axis, not the equivalent radius."""
+def test_elliptic_lumen_radius_is_the_area_equivalent_one():
+    """An elliptic lumen's radius is its area-equivalent sqrt(a b) (what an ultrasound
+    reconstruction measures), not its inscribed minor half-axis."""
     h = 0.5
     n = 50
     i, j, k = np.meshgrid(np.arange(80), np.arange(n), np.arange(n), indexing="ij")
@@ -50,7 +52,7 @@ def test_elliptic_lumen_radius_is_the_inscribed_one():
     mask = ((j - 24.3) * h / a) ** 2 + ((k - 25.2) * h / b) ** 2 <= 1.0
     mask &= (i >= 5) & (i < 75)
     c = ExtractCenterline(mask, h, spacing_mm=1.0)
-    assert np.mean(np.abs(c[:, 3] - b)) < 0.08, c[:, 3].mean()
+    assert np.mean(np.abs(c[:, 3] - np.sqrt(a * b))) < 0.03, c[:, 3].mean()
     np.testing.assert_allclose(c[:, 1], 24.3 * h, atol=0.05)
     np.testing.assert_allclose(c[:, 2], 25.2 * h, atol=0.05)
 
