@@ -1,6 +1,7 @@
 """``drake-us dataset`` and ``drake-us segment train|eval|predict``.
 
     drake-us dataset --volunteers V1 V2 V3 V4 --sweeps 5 --out D [--frames 300] [--look train]
+    drake-us dataset --volunteers V5 V6 --sweeps 1 --frames 250 --hard --out T   (the hard test profile)
     drake-us segment train --data D --model ofunet|unet --out CKPT [--config C.yaml] [--resume]
     drake-us segment eval --data T --volunteers V5 V6 [--out DIR] [--ofunet CKPT] [--unet CKPT]
     drake-us segment predict --frames DIR [--model ofunet|unet] [--checkpoint C] --out OUT
@@ -33,6 +34,9 @@ def Register(subparsers) -> None:
     d.add_argument("--look", default="train",
                    help="scanner look: train (randomised per sweep), or a held-out variation: "
                    "probe7, probe12, lowgain, hard (default train)")
+    d.add_argument("--hard", action="store_true",
+                   help="the test profile as hard as real scans (= --look hard): low gain, heavy speckle and "
+                   "noise, out-of-plane drift, a lifted probe edge, fast compression changes (dataset.py)")
     d.add_argument("--seed", type=int, default=0, help="seed of the sweep jitter and looks")
     d.add_argument("--out", required=True, help="dataset folder to write")
     d.set_defaults(func=_RunDataset)
@@ -85,7 +89,10 @@ def _RunDataset(args) -> int:
 
     if args.sweeps < 1 or args.frames < 2:
         raise DrakeUsError("--sweeps must be >= 1 and --frames >= 2.")
-    summary = BuildDataset(args.out, args.volunteers, sweeps=args.sweeps, frames=args.frames, look=args.look,
+    if args.hard and args.look not in ("train", "hard"):
+        raise DrakeUsError(f"--hard is the look 'hard'; it cannot be combined with --look {args.look}.")
+    look = "hard" if args.hard else args.look
+    summary = BuildDataset(args.out, args.volunteers, sweeps=args.sweeps, frames=args.frames, look=look,
                            seed=args.seed)
     print(json.dumps(summary))
     return 0

@@ -13,8 +13,26 @@ Scanner looks (``look``): ``train`` draws a random setting per sweep around the 
 machine (centre frequency 8..11 MHz, bandwidth 0.55..0.75, transmit focus 15..25 mm, dynamic
 range 50..70 dB, gain -4..4 dB, depth 38..50 mm). Held-out looks for testing robustness, outside
 those ranges: ``probe7`` (a 7 MHz probe: 6.5 MHz, 50 % bandwidth, focus 28 mm, wider PSF and
-coarser speckle), ``probe12`` (12.5 MHz, 80 %), ``lowgain`` (-10 dB gain, 40 dB dynamic range),
-``hard`` (low gain, coarse speckle, larger tilts and forces, a lifted edge).
+coarser speckle), ``probe12`` (12.5 MHz, 80 %), ``lowgain`` (-10 dB gain, 40 dB dynamic range).
+
+``hard`` is the test profile "as hard as real scans are" (issue 11: the simulator's standard
+sweeps are too clean to tell the two networks apart), everything from the simulator's physics
+and the pose, no filter on the images. What a real radial-artery sweep shows, and the knob:
+
+- low gain: -10 dB overall gain on a 50 dB dynamic range (the lumen and the dark fat sit in
+  the bottom grey levels, as when a sonographer turns the gain down to see the lumen);
+- heavy speckle: a 7.5 MHz, 50 % bandwidth pulse (the VF12-4 at its low end, harmonic off:
+  coarser speckle than the 8..11 MHz of training) and electronic noise 15 dB above the default
+  floor (``noise_floor_dB`` 60: a weak transmit / an older front end, grows with depth by TGC);
+  near-field clutter in the superficial lumen (``radial_artery`` echogenicity 0.03, -30 dB,
+  against 0.01) and a fainter wall (reflection 0.04 against 0.08);
+- out-of-plane drift: the tilt about the array walks over +-15 deg around a per-sweep lean of
+  +-6 deg (an oblique section, the artery's cross-section smears along the elevation), and the
+  hand's speed along the limb ranges 3..24 mm/s (speckle decorrelates between frames);
+- a lifted probe edge: the in-plane rocking leans +-9 deg to one side per sweep and walks
+  +-10 deg around it, so one edge of the lens leaves the gel (black columns) for stretches;
+- compression: the force walks over 1..12 N and changes four times faster than in training
+  (a hand pressing and easing off within half a second), squeezing the tissue along the beam.
 
 The pose generator is written here against the anatomy model (``ArmModel``) while the imaging
 stage's sweep helpers are not available.
@@ -23,6 +41,7 @@ stage's sweep helpers are not available.
 from __future__ import annotations
 
 import copy
+import dataclasses as dc
 import json
 import logging
 import math
@@ -73,9 +92,14 @@ def LookConfig(look: str, rng: np.random.Generator):
     elif look == "lowgain":
         c.tissue.gain_dB, c.image.dynamic_range_dB = -10.0, 40.0
     elif look == "hard":
-        c.tissue.gain_dB, c.image.dynamic_range_dB = -8.0, 45.0
-        c.tissue.scatterer_cell_m = 0.13e-3
-        c.probe.centre_frequency_Hz = 7.5e6
+        # See the module docstring for why each setting.
+        c.tissue.gain_dB, c.image.dynamic_range_dB = -10.0, 50.0
+        c.probe.centre_frequency_Hz, c.probe.fractional_bandwidth = 7.5e6, 0.5
+        c.probe.transmit_focus_m = 25e-3
+        c.tissue.scatterer_cell_m = 0.12e-3
+        c.tissue.noise_floor_dB = 60.0
+        c.tissue.tissues["radial_artery"].echogenicity = 0.03
+        c.tissue.vessel_wall_reflection = 0.04
     else:
         raise DrakeUsError(f"unknown look {look!r}: choose one of {', '.join(LOOKS)}.")
     if look != "train":
@@ -112,17 +136,50 @@ def ArteryRange(arm) -> tuple[float, float]:
     return art.sigma_lo + 0.01, art.sigma_hi - 0.01
 
 
-def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False):
-    """Probe poses X_AP (list of RigidTransform), forces (N,) N and times (N,) s of one sweep."""
+@dc.dataclass
+class SweepJitter:
+    """How a sweep's pose wanders (smoothed random walks, ``_Walk``): amplitudes and the walks'
+    smoothing in frames (40 frames = 1.3 s at 30 frames/s)."""
+
+    speed_m_s: tuple = (0.004, 0.016)   # range of the speed along the limb
+    speed_walk_m_s: float = 0.006       # its walk about 10 mm/s
+    lateral_m: float = 0.004            # lateral offset from the artery along the skin
+    tilt_deg: float = 10.0              # out-of-plane tilt about the array
+    tilt_lean_deg: float = 0.0          # per-sweep mean tilt, drawn in +-this
+    rock_deg: float = 8.0               # in-plane rocking (lifts one edge of the lens)
+    rock_lean_deg: float = 0.0          # per-sweep lean to one side, +-this (sign drawn)
+    force_N: tuple = (1.5, 9.0)         # range of the contact force
+    force_walk_N: float = 3.0           # its walk about 5 N
+    force_smooth_frames: int = 40
+
+
+JITTER = {
+    "default": SweepJitter(),
+    # The ``hard`` test profile (module docstring).
+    "hard": SweepJitter(speed_m_s=(0.003, 0.024), speed_walk_m_s=0.012, tilt_deg=15.0, tilt_lean_deg=6.0,
+                        rock_deg=10.0, rock_lean_deg=9.0, force_N=(1.0, 12.0), force_walk_N=5.0,
+                        force_smooth_frames=10),
+}
+
+
+def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False,
+               jitter: SweepJitter | None = None):
+    """Probe poses X_AP (list of RigidTransform), forces (N,) N and times (N,) s of one sweep;
+    ``jitter`` (default: ``JITTER["hard"]`` if ``hard`` else ``JITTER["default"]``)."""
+    j = jitter or JITTER["hard" if hard else "default"]
     lo, hi = ArteryRange(arm)
-    speed = np.clip(0.010 + _Walk(rng, frames, 0.006), 0.004, 0.016)  # m/s along the limb
+    speed = np.clip(0.010 + _Walk(rng, frames, j.speed_walk_m_s), *j.speed_m_s)  # m/s along the limb
     length = float(np.sum(speed) / FRAME_RATE_HZ)
     start = rng.uniform(lo, max(lo, hi - length))
     sigma = np.minimum(start + np.concatenate([[0.0], np.cumsum(speed[1:]) / FRAME_RATE_HZ]), hi)
-    lateral = _Walk(rng, frames, 0.004)
-    tilt = np.radians(_Walk(rng, frames, 15.0 if hard else 10.0))
-    rock = np.radians(_Walk(rng, frames, 12.0 if hard else 8.0))
-    force = np.clip(5.0 + _Walk(rng, frames, 5.0 if hard else 3.0), 1.5, 11.0 if hard else 9.0)
+    lateral = _Walk(rng, frames, j.lateral_m)
+    tilt = _Walk(rng, frames, j.tilt_deg)
+    rock = _Walk(rng, frames, j.rock_deg)
+    if j.tilt_lean_deg or j.rock_lean_deg:  # (no extra draws otherwise: the training sweeps stay as shipped)
+        tilt = tilt + rng.uniform(-1, 1) * j.tilt_lean_deg
+        rock = rock + rng.choice([-1.0, 1.0]) * j.rock_lean_deg
+    tilt, rock = np.radians(tilt), np.radians(rock)
+    force = np.clip(5.0 + _Walk(rng, frames, j.force_walk_N, smooth=j.force_smooth_frames), *j.force_N)
     poses = [SkinPose(arm, sigma[k], lateral[k], tilt_rad=tilt[k], rock_rad=rock[k], force_N=force[k])
              for k in range(frames)]
     return poses, force, np.arange(frames) / FRAME_RATE_HZ
