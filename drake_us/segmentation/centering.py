@@ -3,20 +3,35 @@
 The artery's column v_x = M10 / M00 of the *tracked* component (the one that continues the
 previous track, not any blob) gives the lateral error of the probe, ``e_I = ((v_x + 0.5) - W/2) s_x``
 along +x of the image, i.e. ``dP = R_PI [e_I, 0, 0]`` in the probe (the paper's
-``X_BI [(W/2 - v_x) s_x, 0, 0]`` with its image axis flipped). The paper's rule shifts the later
-waypoints by ``P'_{i+k} = P_{i+k} + dP_i sigma^k``: what the plan expects at waypoint i is then
-``plan_i = sigma * out_{i-1}`` (the earlier shifts, decayed), the new shift is
-``dP_i = a_i - plan_i`` where ``a_i`` is where the artery is seen, and the output offset becomes
-``out_i = plan_i + dP_i``.
+``X_BI [(W/2 - v_x) s_x, 0, 0]`` with its image axis flipped).
 
-*Lag.* The trajectory source blends a requested offset in with ruckig (10 mm/s), so a 4 mm
-request takes ~0.7 s to execute, while frames come every 33 ms. Read against the image alone
-(``lag_compensation: false``, the paper's literal form: ``a_i = plan_i + e_i``) each frame
-re-counts the part still in flight, and the loop overshoots (sigma = 1) or, with sigma < 1,
-settles at ``(2 - sigma)^-1`` of the offset (a bias of 0.67 mm for 4 mm at sigma 0.8). By default
-the law therefore replays the same ruckig blend to know where the probe was when the frame was
-taken, ``x_hat``, and sees the artery at ``a_i = x_hat + e_i``; then ``out_i = a_i`` whatever sigma,
-without overshoot (sigma only weighs the extrapolation that the next frame replaces).
+The paper's rule ``P'_{i+k} = P_{i+k} + dP_i sigma^k`` (k = 1, 2, ... waypoints after the i-th;
+here a waypoint is a frame) can be read two ways (``rule``):
+
+``cumulative`` (the literal form): every frame adds its decaying profile on top of the path as
+earlier frames left it. The offset asked for the waypoint now being commanded then obeys
+``out <- sigma out + sigma^k e_i``: a leaky integrator of the image error with DC gain
+``sigma^k / (1 - sigma)``. Two faults follow. (1) The trajectory source blends a request in with
+ruckig (10 mm/s, 0.05 m/s^2): a 4 mm correction takes ~0.6 s = 18 frames to execute, and every one
+of those frames still sees most of the error and adds it again; the sum over the frames in flight
+overshoots for sigma = 1 (4.9 mm past a 4 mm offset in the kinematic loop of the tests, 4.0 mm
+without the robot's lag) and for sigma = 0.8 (1.6 mm; 1.0 mm), and never settles within 0.5 mm. (2) At rest the decay pulls the path back every frame, so sigma < 1 keeps a bias of
+``(1 - sigma) / (1 - sigma + sigma^k)`` of the offset (1.1 mm of 4 mm at sigma = 0.8, k = 3).
+
+``rebased`` (the default, the reading under which sigma does what the paper says): the paper's
+dP comes from ``^b_I T``, the probe's *measured* pose when the frame was taken, so the remaining
+path is re-planned each frame from where the probe was then, ``x_i``, not stacked on the old
+plan: ``P'_{i+k} = x_i + dP_i sigma^k`` replaces the earlier profile. The request is that profile
+at the waypoint now being commanded, ``k = image_latency_frames + 1`` after the frame's own:
+``out = x_i + sigma^k e_i``. Nothing accumulates (no bias: at rest e = 0 is the only fixed point),
+and sigma < 1 corrects a part of the error per frame, which leaves room for the lag of the robot
+behind its command that this system cannot see (the impedance controller's ~0.1 s at 2000 N/m):
+with sigma = 1 the request is the artery as seen from where the probe was *commanded* to be, it
+runs ahead of the lagging probe, and the probe overshoots (0.53 mm in the kinematic loop with a
+critically damped 20 rad/s robot; sigma = 0.8: 0.03 mm, within 0.5 mm after 0.8 s). With a probe
+exactly at the blend neither overshoots: sigma only buys margin against lag the law does not model. The centering system has no pose input, so ``x_i`` is the
+trajectory source's ruckig blend replayed here (``lag_compensation``); without it ``x_i`` is the
+request of that time (the plan trusted as executed), which integrates the in-flight part again.
 
 Dead band: an error below ``dead_band_m`` leaves the output as it is (no dithering). A lost
 artery holds the output; ``max_lost_frames`` in a row raise the stop flag with a reason.
@@ -30,6 +45,7 @@ import math
 import cv2
 import numpy as np
 
+from drake_us.errors import DrakeUsError
 from drake_us.planning.blending import BlendingConfig, CorrectionBlender
 from drake_us.segmentation.config import CenteringConfig
 
@@ -45,7 +61,9 @@ STOPPED = 11             # 1 once the scan was stopped for a lost artery
 LAST_T = 12              # time of the previous update, s (NaN before the first)
 HISTORY = 13             # the blend's position at the last MAX_LATENCY updates, newest first, (2,) each
 MAX_LATENCY = 4
-SIZE = HISTORY + 2 * MAX_LATENCY
+REQUESTS = HISTORY + 2 * MAX_LATENCY  # the output at the last MAX_LATENCY updates, newest first
+SIZE = REQUESTS + 2 * MAX_LATENCY
+RULES = ("rebased", "cumulative")
 
 
 def InitialState() -> np.ndarray:
@@ -89,6 +107,8 @@ class CenteringLaw:
 
     def __init__(self, config: CenteringConfig, R_PI: np.ndarray, image_width_px: int, pixel_spacing_x_m: float,
                  *, blending: BlendingConfig | None = None, blend_period_s: float = 0.001):
+        if config.rule not in RULES:
+            raise DrakeUsError(f"centering.rule must be one of {', '.join(RULES)}, got {config.rule!r}.")
         self.config = config
         self.R_PI = np.asarray(R_PI, float)
         self.width = int(image_width_px)
@@ -123,12 +143,19 @@ class CenteringLaw:
         c = self.config
         x = x.copy()
         # Where the probe was when the frame now read was taken, ``image_latency_frames`` ago.
-        # History slot j holds the blend's position at the update j + 1 ticks before this one.
+        # History slot j holds the blend's position (and the request) at the update j + 1 ticks
+        # before this one.
         k = min(max(int(c.image_latency_frames), 0), MAX_LATENCY)
-        x[HISTORY + 2:] = x[HISTORY:-2].copy()
+        x[HISTORY + 2:REQUESTS] = x[HISTORY:REQUESTS - 2].copy()
         x[HISTORY:HISTORY + 2] = x[BLEND_P]
+        x[REQUESTS + 2:] = x[REQUESTS:-2].copy()
+        x[REQUESTS:REQUESTS + 2] = x[OUT]
         self._ReplayBlend(x, t)
-        x_hat = x[BLEND_P].copy() if k == 0 else x[HISTORY + 2 * (k - 1):HISTORY + 2 * k].copy()
+        slot = slice(2 * (k - 1), 2 * k)
+        if c.lag_compensation:
+            x_then = x[BLEND_P].copy() if k == 0 else x[HISTORY:REQUESTS][slot].copy()
+        else:
+            x_then = x[OUT].copy() if k == 0 else x[REQUESTS:][slot].copy()
         x[LAST_T] = t
         if not active or x[STOPPED] > 0.5:
             if not active:
@@ -149,10 +176,12 @@ class CenteringLaw:
         e = self.ErrorInProbe(float(centroid_uv[0]))
         if np.hypot(*e) <= c.dead_band_m:
             return x, ""
-        plan = c.sigma * x[OUT]
-        seen = (x_hat if c.lag_compensation else plan) + e
-        dP = seen - plan
-        out = plan + dP
+        # The waypoint now being commanded is k + 1 frames after the frame's own.
+        weight = c.sigma ** (k + 1)
+        if c.rule == "cumulative":
+            out = c.sigma * x[OUT] + weight * e
+        else:
+            out = x_then + weight * e
         n = np.hypot(*out)
         if n > c.max_correction_m:
             out *= c.max_correction_m / n

@@ -106,11 +106,16 @@ class CenteringConfig:
     """The image-feedback centering law (paper Sec. IV-D)."""
 
     # Decay sigma of the extrapolated correction per waypoint (0.5 < sigma < 1; 1 = no decay);
-    # a waypoint is a frame.
+    # a waypoint is a frame. The request weighs the image's error by sigma^(image_latency_frames + 1).
     sigma: float = 0.8
-    # Read the image against where the probe was when it was taken (replaying the trajectory
-    # source's ruckig blend) instead of where it was asked to be; false = the paper's literal form,
-    # which overshoots or keeps a bias with the blend's lag (see centering.py).
+    # How the paper's P'_{i+k} = P_{i+k} + dP_i sigma^k is applied each frame (centering.py):
+    # "rebased" re-plans the remaining path from where the probe was when the frame was taken;
+    # "cumulative" stacks every frame's profile on the last plan (the literal form: it overshoots
+    # with the trajectory source's blend lag and keeps a bias at sigma < 1).
+    rule: str = "rebased"
+    # Where the probe was when the frame was taken: replay the trajectory source's ruckig blend
+    # (true) or trust the request of that time as executed (false: the in-flight part of the
+    # correction is counted again every frame).
     lag_compensation: bool = True
     # Frames between the image's acquisition and the update that reads its mask: 1 when the
     # segmenter reads the frame as it is acquired; 2 with a source that holds its frame in state

@@ -32,51 +32,78 @@ class ThresholdSegmenter:
         return frame < 40, TrackState()
 
 
-class KinematicProbe(LeafSystem):
-    """Lateral offset of the probe: ruckig blend of the request (what ScanTrajectorySource does)."""
+# The station's robot follows its commanded pose through the hybrid impedance controller
+# (drake_us/control: 2000 N/m tangential stiffness, damping ratio 1): with an apparent mass of about
+# 5 kg at the probe that is a critically damped follower at sqrt(2000 / 5) = 20 rad/s, 0.1 s behind
+# a command moving at constant speed. The centering law cannot see this lag (no pose input).
+ROBOT_NATURAL_FREQUENCY_RAD_S = 20.0
 
-    def __init__(self, period_s=0.001):
+
+class KinematicProbe(LeafSystem):
+    """Lateral offset of the probe: ruckig blend of the request (what ScanTrajectorySource does),
+    followed by the robot (a critically damped second-order lag at ``robot_rad_s``; None = the
+    probe is exactly at the blend). Output ``offset`` (6,): the probe's offset (2,), the blend's
+    (2,), the probe's velocity (2,)."""
+
+    def __init__(self, period_s=0.001, robot_rad_s=None):
         super().__init__()
         self._blender = CorrectionBlender(BlendingConfig(), period_s)
+        self._dt, self._wn = period_s, robot_rad_s
         self._in = self.DeclareVectorInputPort("lateral_correction", 2)
-        self._x = self.DeclareDiscreteState(6)
+        self._x = self.DeclareDiscreteState(10)  # blend p, v, a; robot position, velocity
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
-        self.DeclareStateOutputPort("offset", self._x)
+        self.DeclareVectorOutputPort("offset", 6, self._Calc, prerequisites_of_calc={self.xd_ticket()})
 
     def _Update(self, context, state):
         x = context.get_discrete_state(self._x).get_value()
         p, v, a = self._blender.Step(x[0:2], x[2:4], x[4:6], self._in.Eval(context))
-        state.set_value(self._x, np.concatenate([p, v, a]))
+        if self._wn is None:
+            q, qd = p, v
+        else:
+            w = self._wn
+            qd = x[8:10] + self._dt * (w * w * (p - x[6:8]) - 2.0 * w * x[8:10])
+            q = x[6:8] + self._dt * qd
+        state.set_value(self._x, np.concatenate([p, v, a, q, qd]))
+
+    def _Calc(self, context, output):
+        x = context.get_discrete_state(self._x).get_value()
+        output.SetFromVector(np.concatenate([x[6:8], x[0:2], x[8:10]]))
 
 
 class ArteryImage(LeafSystem):
-    """Frames with the artery at lateral position ``artery_x_m`` (along +x of P) from the path;
-    ``blank_after_s``: frames become blank (probe lifted) from then on."""
+    """Frames with the artery at lateral position ``artery_x_m`` (along +x of P) from the path,
+    rendered at 30 Hz into state as SimulatedUltrasoundSource does (so the centering reads a
+    frame two ticks after it was taken: ``image_latency_frames`` = 2); ``blank_after_s``: frames
+    become blank (probe lifted) from then on."""
 
-    def __init__(self, artery_x_m, blank_after_s=np.inf, seed=0):
+    def __init__(self, artery_x_m, blank_after_s=np.inf, seed=0, period_s=1 / 30):
         super().__init__()
         self._a = artery_x_m
         self._blank = blank_after_s
         self._offset = self.DeclareVectorInputPort("offset", 6)
         rng = np.random.default_rng(seed)
         self._speckle = (90 + 60 * rng.random((256, 256))).astype(np.uint8)
-        self.DeclareAbstractOutputPort("image", lambda: AbstractValue.Make(np.zeros((0, 0), np.uint8)), self._Calc)
+        self._frame = self.DeclareAbstractState(AbstractValue.Make(self._speckle.copy()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._Render)
+        self.DeclareStateOutputPort("image", self._frame)
 
-    def _Calc(self, context, output):
+    def _Render(self, context, state):
         if context.get_time() >= self._blank:
-            output.set_value(np.zeros((256, 256), np.uint8))
-            return
-        x = self._offset.Eval(context)[0]
-        u = (self._a - x) / SX + W / 2 - 0.5
-        frame = self._speckle.copy()
-        cv2.circle(frame, (int(round(u * 16)), 120 * 16), 12 * 16, 10, -1, shift=4)
-        output.set_value(frame)
+            frame = np.zeros((256, 256), np.uint8)
+        else:
+            x = self._offset.Eval(context)[0]
+            u = (self._a - x) / SX + W / 2 - 0.5
+            frame = self._speckle.copy()
+            cv2.circle(frame, (int(round(u * 16)), 120 * 16), 12 * 16, 10, -1, shift=4)
+        state.get_mutable_abstract_state(self._frame).set_value(frame)
 
 
-def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_after_s=np.inf):
-    """Simulates the loop; returns times (s), probe offsets x (m) and the stop flag at the end."""
+def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_after_s=np.inf,
+            robot_rad_s=ROBOT_NATURAL_FREQUENCY_RAD_S):
+    """Simulates the loop; returns times (s), probe offsets x (m) and the stop flag at the end.
+    ``robot_rad_s``: the robot's lag behind the blend (None: none)."""
     b = DiagramBuilder()
-    probe = b.AddSystem(KinematicProbe())
+    probe = b.AddSystem(KinematicProbe(robot_rad_s=robot_rad_s))
     image = b.AddSystem(ArteryImage(artery_x_m, blank_after_s))
     seg = b.AddSystem(ArterySegmenter(ThresholdSegmenter(), numpy_input=True))
     cen = b.AddSystem(CenteringSystem(config, X_PI, W, SX))
@@ -85,7 +112,7 @@ def RunLoop(config: CenteringConfig, artery_x_m=0.004, duration_s=4.0, blank_aft
     b.Connect(seg.GetOutputPort("centroid"), cen.GetInputPort("centroid"))
     b.Connect(seg.GetOutputPort("visible"), cen.GetInputPort("visible"))
     b.Connect(cen.GetOutputPort("lateral_correction"), probe.get_input_port())
-    log = b.AddSystem(VectorLogSink(6, publish_period=0.01))
+    log = b.AddSystem(VectorLogSink(6, publish_period=0.005))
     b.Connect(probe.get_output_port(), log.get_input_port())
     diagram = b.Build()
     sim = Simulator(diagram)
@@ -135,9 +162,10 @@ class MaskError(LeafSystem):
         state.set_value(self._x, [((xs.mean() + 0.5) - self._w / 2) * self._sx * 1e3 if len(xs) else np.nan])
 
 
-def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, volunteer="V5", **kwargs):
-    """Kinematic probe + the imaging stage's SimulatedUltrasoundSource + a real segmenter + the
-    centering; returns (t, lateral error of the probe from the artery, mm) per frame."""
+def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, volunteer="V5",
+                  robot_rad_s=ROBOT_NATURAL_FREQUENCY_RAD_S, **kwargs):
+    """Kinematic probe (blend + robot lag) + the imaging stage's SimulatedUltrasoundSource + a real
+    segmenter + the centering; returns (t, lateral error of the probe from the artery, mm) per frame."""
     from drake_us.atlas.anatomy.model import ArmModel
     from drake_us.imaging.bmode import BModeSimulator
     from drake_us.imaging.systems import SimulatedUltrasoundSource
@@ -146,7 +174,7 @@ def RunImagedLoop(config: CenteringConfig, segmenter, duration_s=3.0, volunteer=
     arm = ArmModel(volunteer, 140.0)
     us = BModeSimulator(AnalyticTissue(arm))
     b = DiagramBuilder()
-    probe = b.AddSystem(KinematicProbe())
+    probe = b.AddSystem(KinematicProbe(robot_rad_s=robot_rad_s))
     pose = b.AddSystem(PathPose(arm, **kwargs))
     source = b.AddSystem(SimulatedUltrasoundSource(us))
     seg = b.AddSystem(ArterySegmenter(segmenter))

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from drake_us.errors import DrakeUsError
 from drake_us.segmentation import centering as law
 from drake_us.segmentation.centering import CenteringLaw, TrackComponent
 from drake_us.segmentation.config import CenteringConfig
@@ -17,24 +18,36 @@ def _Settle(t, x, a, tol=0.5e-3):
 
 
 def test_segmentation_centering_reaches_artery_4mm_beside_path():
+    # The path 4 mm beside the artery, the robot lagging its command (segmentation_loop):
+    # the paper's rule (sigma = 0.8, re-based each frame) centres it and stays.
     t, x, stop = RunLoop(CenteringConfig(), artery_x_m=0.004, duration_s=4.0)
     assert _Settle(t, x, 0.004) < 2.0
-    assert np.max(x) - 0.004 < 0.5e-3  # no overshoot beyond the tolerance
+    assert np.max(x) - 0.004 < 0.25e-3  # no overshoot (0.03 mm measured)
     assert abs(x[-1] - 0.004) < 0.5e-3 and stop == 0
     t, x, _ = RunLoop(CenteringConfig(), artery_x_m=-0.004, duration_s=3.0)
-    assert _Settle(t, x, -0.004) < 2.0
+    assert _Settle(t, x, -0.004) < 2.0 and np.min(x) + 0.004 > -0.25e-3
+    # also with a probe exactly at the blend (no robot lag)
+    t, x, _ = RunLoop(CenteringConfig(), artery_x_m=0.004, duration_s=3.0, robot_rad_s=None)
+    assert _Settle(t, x, 0.004) < 2.0 and np.max(x) - 0.004 < 0.25e-3
 
 
-def test_segmentation_centering_sigma_one_overshoots_without_lag_model():
-    # The paper's literal rule read against the image alone: with sigma = 1 it integrates the
-    # part of the correction still in flight and overshoots; sigma = 0.8 damps it.
-    c1 = CenteringConfig(sigma=1.0, lag_compensation=False)
-    c8 = CenteringConfig(sigma=0.8, lag_compensation=False)
-    t, x1, _ = RunLoop(c1, duration_s=3.0)
-    _, x8, _ = RunLoop(c8, duration_s=3.0)
+def test_segmentation_centering_sigma_one_overshoots():
+    # No decay: each frame asks for the whole error seen from where the probe was commanded to be;
+    # the robot lags that command, so the request runs ahead and the probe overshoots.
+    t, x1, _ = RunLoop(CenteringConfig(sigma=1.0), duration_s=3.0)
+    _, x8, _ = RunLoop(CenteringConfig(sigma=0.8), duration_s=3.0)
     over1, over8 = np.max(x1) - 0.004, np.max(x8) - 0.004
-    assert over1 > 1.5e-3
-    assert over8 < over1
+    assert over1 > 0.4e-3 and over1 > over8 + 0.3e-3  # measured 0.53 mm against 0.03 mm
+
+
+def test_segmentation_centering_cumulative_reading_overshoots_and_biases():
+    # The literal reading (every frame's sigma^k profile stacked on the last plan) re-counts the
+    # correction still in flight: it overshoots at sigma = 1 and at sigma = 0.8, and the decay
+    # pulls the path back at rest (no settling within 0.5 mm).
+    for sigma, least in ((1.0, 3e-3), (0.8, 1e-3)):
+        t, x, _ = RunLoop(CenteringConfig(sigma=sigma, rule="cumulative"), duration_s=4.0)
+        assert np.max(x) - 0.004 > least
+        assert _Settle(t, x, 0.004) > 2.0
 
 
 def test_segmentation_centering_blank_frames_hold_then_stop():
@@ -55,7 +68,18 @@ def test_segmentation_centering_dead_band_and_track():
     x, _ = cl.Update(x, 0.0, None, centroid_uv=np.array([W / 2 - 0.5 + 1, 100.0]))
     assert np.all(x[law.OUT] == 0)
     x, _ = cl.Update(x, 1 / 30, None, centroid_uv=np.array([W / 2 - 0.5 + 20, 100.0]))
-    assert np.isclose(x[law.OUT][0], 20 * SX) and x[law.OUT][1] == 0
+    # sigma^k of the error, k = image_latency_frames + 1 = 3 waypoints after the frame's own
+    assert np.isclose(x[law.OUT][0], 20 * SX * 0.8 ** 3) and x[law.OUT][1] == 0
+    # the same error seen again before the probe could move: re-based, not added up
+    x, _ = cl.Update(x, 2 / 30, None, centroid_uv=np.array([W / 2 - 0.5 + 20, 100.0]))
+    assert np.isclose(x[law.OUT][0], 20 * SX * 0.8 ** 3)
+    cum = CenteringLaw(CenteringConfig(rule="cumulative"), X_PI.rotation().matrix(), W, SX)
+    y = law.InitialState()
+    for i in range(2):
+        y, _ = cum.Update(y, i / 30, None, centroid_uv=np.array([W / 2 - 0.5 + 20, 100.0]))
+    assert np.isclose(y[law.OUT][0], 20 * SX * 0.8 ** 3 * 1.8)  # the literal form stacks them
+    with pytest.raises(DrakeUsError, match="centering.rule"):
+        CenteringLaw(CenteringConfig(rule="sum"), X_PI.rotation().matrix(), W, SX)
     # the tracked component, not the biggest blob
     mask = np.zeros((64, 64), bool)
     mask[10:14, 10:14] = True   # the track
