@@ -76,6 +76,12 @@ def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray 
     """The connected component of ``mask`` (H, W) that continues the track at ``previous_uv``
     (px, NaN: no track yet): the one containing it, else the nearest centroid within ``gate_px``;
     without a track the largest one. Returns its centroid (u, v) px or None."""
+    found = TrackedComponentMask(mask, previous_uv, gate_px)
+    return None if found is None else found[1]
+
+
+def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float):
+    """``TrackComponent``'s component as (its mask (H, W) bool, its centroid (u, v) px), or None."""
     if mask is None or not mask.any():
         return None
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
@@ -85,13 +91,17 @@ def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray 
     cents = centroids[1:]
     u0, v0 = previous_uv
     if not (math.isfinite(u0) and math.isfinite(v0)):
-        return cents[int(np.argmax(areas))]
-    ui, vi = int(round(u0)), int(round(v0))
-    if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:
-        return cents[labels[vi, ui] - 1]
-    d = np.hypot(cents[:, 0] - u0, cents[:, 1] - v0)
-    k = int(np.argmin(d))
-    return cents[k] if d[k] <= gate_px else None
+        k = int(np.argmax(areas))
+    else:
+        ui, vi = int(round(u0)), int(round(v0))
+        if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:
+            k = labels[vi, ui] - 1
+        else:
+            d = np.hypot(cents[:, 0] - u0, cents[:, 1] - v0)
+            k = int(np.argmin(d))
+            if d[k] > gate_px:
+                return None
+    return labels == k + 1, cents[k]
 
 
 class CenteringLaw:

@@ -3,6 +3,9 @@ plus the frame-to-frame jitter of the mask centroid and a PNG of frames with bot
 
 Each sweep is segmented in frame order at the frames' size, the OF-UNet feeding on its own previous
 output. Frames whose truth holds no artery are left out of the means (counted as ``empty_truth``).
+Beside the whole mask's scores, ``tracked_dice`` scores only the component the centering follows
+(``centering.TrackedComponentMask`` frame by frame, 4 mm gate): it tells false blobs elsewhere in
+the image apart from a poor outline of the artery itself.
 """
 
 from __future__ import annotations
@@ -15,11 +18,14 @@ import numpy as np
 
 from drake_us.errors import DrakeUsError
 from drake_us.imaging.frame_folder import LoadFrameFolder
+from drake_us.segmentation.centering import TrackedComponentMask
 from drake_us.segmentation.data import ListSweeps
 from drake_us.segmentation.metrics import Centroid, CentroidJitter, FrameScores
 from drake_us.segmentation.segmenter import Segmenter
 
 METRICS = ("dice", "precision", "recall")
+# The centering's track gate (CenteringConfig.track_gate_m), m.
+TRACK_GATE_M = 0.004
 
 
 def EvaluateFolder(segmenter: Segmenter, root) -> dict:
@@ -28,15 +34,21 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     if len(folder) == 0:
         raise DrakeUsError(f"the frame folder {root} holds no frames.")
     state = None
-    scores, pred_c, true_c, masks, empty = [], [], [], [], 0
+    sx = folder.geometry.pixel_spacing_m[0]
+    scores, tracked, pred_c, true_c, masks, empty = [], [], [], [], [], 0
+    track = (np.nan, np.nan)
     for i in range(len(folder)):
         mask, state = segmenter.Step(folder.Frame(i), state)
         truth = folder.Mask(i)
         masks.append(mask)
         pred_c.append(Centroid(mask))
         true_c.append(Centroid(truth))
+        found = TrackedComponentMask(mask, track, TRACK_GATE_M / sx)
+        if found is not None:
+            track = tuple(found[1])
         if truth.any():
             scores.append(FrameScores(mask, truth))
+            tracked.append(FrameScores(found[0], truth)[0] if found is not None else 0.0)
         else:
             empty += 1
     scores = np.asarray(scores).reshape(-1, 3)
@@ -44,8 +56,8 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     err = np.asarray(pred_c) - np.asarray(true_c)
     dx = np.diff(err[:, 0])
     dx = dx[np.isfinite(dx)]
-    sx = folder.geometry.pixel_spacing_m[0]
     return {"dice": scores[:, 0].tolist(), "precision": scores[:, 1].tolist(), "recall": scores[:, 2].tolist(),
+            "tracked_dice": tracked,
             "empty_truth": empty, "jitter_px": jitter_px,
             "lateral_jitter_m": float(np.sqrt(np.mean(dx * dx))) * sx if len(dx) else float("nan"),
             "masks": masks}
@@ -62,7 +74,7 @@ def EvaluateDataset(data_root, volunteers, segmenters: dict, *, looks=None) -> d
         table[key] = {}
         for name, seg in segmenters.items():
             per = [EvaluateFolder(seg, e.path) for e in entries]
-            row = {m: np.concatenate([p[m] for p in per]) for m in METRICS}
+            row = {m: np.concatenate([p[m] for p in per]) for m in METRICS + ("tracked_dice",)}
             table[key][name] = {**{m: [float(np.mean(x)), float(np.std(x))] for m, x in row.items()},
                               "frames": int(len(row["dice"])),
                               "empty_truth": int(sum(p["empty_truth"] for p in per)),
@@ -73,11 +85,11 @@ def EvaluateDataset(data_root, volunteers, segmenters: dict, *, looks=None) -> d
 
 def TableMarkdown(table: dict) -> str:
     """Table I as Markdown."""
-    lines = ["| volunteer | network | dice | precision | recall | centroid jitter (px) | lateral jitter (mm) | frames |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| volunteer | network | dice | precision | recall | tracked dice | centroid jitter (px) | lateral jitter (mm) | frames |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for v, rows in table.items():
         for name, r in rows.items():
-            cells = [f"{r[m][0]:.3f} ± {r[m][1]:.3f}" for m in METRICS]
+            cells = [f"{r[m][0]:.3f} ± {r[m][1]:.3f}" for m in METRICS + ("tracked_dice",)]
             lines.append(f"| {v} | {name} | " + " | ".join(cells)
                          + f" | {r['jitter_px']:.2f} | {r['lateral_jitter_mm']:.3f} | {r['frames']} |")
     return "\n".join(lines) + "\n"

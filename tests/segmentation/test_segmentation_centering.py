@@ -87,3 +87,17 @@ def test_segmentation_centering_dead_band_and_track():
     assert np.allclose(TrackComponent(mask, (11.0, 11.0), 5.0), (11.5, 11.5))
     assert np.allclose(TrackComponent(mask, (np.nan, np.nan), 5.0), (49.5, 49.5))
     assert TrackComponent(mask, (30.0, 5.0), 3.0) is None
+
+
+def test_segmentation_tracked_component_mask():
+    from drake_us.segmentation.centering import TrackedComponentMask
+
+    mask = np.zeros((64, 64), bool)
+    mask[10:14, 10:14] = True
+    mask[40:60, 40:60] = True
+    comp, uv = TrackedComponentMask(mask, (11.0, 11.0), 5.0)
+    assert comp.sum() == 16 and comp[12, 12] and np.allclose(uv, (11.5, 11.5))
+    comp, _ = TrackedComponentMask(mask, (np.nan, np.nan), 5.0)
+    assert comp.sum() == 400
+    assert TrackedComponentMask(mask, (30.0, 5.0), 3.0) is None
+    assert TrackedComponentMask(np.zeros((8, 8), bool), (1.0, 1.0), 3.0) is None

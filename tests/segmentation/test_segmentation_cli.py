@@ -29,6 +29,8 @@ def test_segmentation_eval_writes_table(synthetic_dataset, tiny_checkpoints, tmp
                  "--out", str(out)]) == 0
     table = json.loads((out / "table1.json").read_text())
     assert set(table["V5"]) == {"unet", "ofunet"} and table["V5"]["ofunet"]["frames"] == 40
+    for row in table["V5"].values():  # the component the centering follows, scored alone
+        assert 0.0 <= row["tracked_dice"][0] <= 1.0
     assert "| V5 | ofunet |" in (out / "table1.md").read_text()
     assert (out / "contours.png").is_file()
 
