@@ -169,12 +169,16 @@ def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(
         from drake_us.scan.run import RunScanCase
 
         config = ScanPipelineConfig(max_sim_s=24.0)
+        # The scan from the elbow down (the simulator's target is the radial artery), the
+        # registered path moved 4 mm across it.
+        config.registration.probe.upper_arm_start_fraction = 1.0
         config.faults.path_lateral_offset_m = 0.004
         config.centering.sigma = sigma
         run = tmp_path / f"sigma_{sigma:g}"
         RunScanCase("V1", 140.0, run, config=config, progress=False)
         results[sigma] = _ArteryOffsets(run)
     t, off = results[0.8]
+    print({s: (np.round(tt[:80:5], 2).tolist(), np.round(1e3 * o[:80:5], 2).tolist()) for s, (tt, o) in results.items()})
     assert abs(off[0]) > 0.003                       # it did start about 4 mm off
     settled = t >= 2.0
     assert settled.any() and np.all(np.abs(off[settled]) <= 0.5e-3), np.abs(off[settled]).max()
