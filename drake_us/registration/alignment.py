@@ -147,6 +147,28 @@ def _LineFit(p: np.ndarray, toward: np.ndarray):
     return c, (a if a @ toward >= 0 else -a)
 
 
+def _OutlineAxis(p: np.ndarray, a: np.ndarray, up: np.ndarray, slice_m: float = 0.01):
+    """``(point, direction)`` of a segment's axis in the arm's plane from its outline: the
+    midpoint between the seen surface's two sides (2nd and 98th percentiles across the axis) in
+    slices along ``a``. Unlike the surface's centroid it does not move towards whichever flank
+    the camera sees more of. None when fewer than three slices hold enough points."""
+    w = np.cross(up, a)
+    w /= np.linalg.norm(w)
+    t = p @ a
+    k = np.floor((t - t.min()) / slice_m).astype(int)
+    centres = []
+    for i in np.unique(k):
+        s = k == i
+        if s.sum() < 20:
+            continue
+        q = p[s]
+        lo, hi = np.percentile(q @ w, [2.0, 98.0])
+        centres.append((q @ a).mean() * a + 0.5 * (lo + hi) * w + (q @ up).mean() * up)
+    if len(centres) < 3:
+        return None
+    return _LineFit(np.asarray(centres), a)
+
+
 def _Fuse(detected: float, evidence: float | None, sigma_joint: float, sigma_ev: float):
     """Inverse-variance mean of a detected coordinate and the cloud's evidence (None: none)."""
     if evidence is None or not np.isfinite(evidence):
@@ -221,6 +243,13 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
               + _SurfaceAxes(cf, det["elbow"], det["wrist"])[:, 2])
         up /= np.linalg.norm(up)
         P = np.eye(3) - np.outer(up, up)
+        for which, pts in (("u", cu), ("f", cf)):
+            fit = _OutlineAxis(pts, a_u if which == "u" else a_f, up)
+            if fit is not None:
+                if which == "u":
+                    m_u, a_u = fit
+                else:
+                    m_f, a_f = fit
         pu, pf = P @ a_u, P @ a_f
         pu, pf = pu / np.linalg.norm(pu), pf / np.linalg.norm(pf)
         cp = float(pu @ pf)
