@@ -295,6 +295,25 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         jT[name] = det[name] + (L - L_det) * a_T
         shift[name] = float(L - L_det)
         past[name] = float(end_T - L)
+    if evidence["elbow"] == "detected":
+        # No bend to read the elbow from. On a (nearly) straight arm a detector's elbow has
+        # nothing to go on either (joint_straight_elbow_sigma_m); the atlas's own proportion
+        # of the shoulder -> wrist length is the better prior there (joint_ratio_sigma_m).
+        S, W = jT["shoulder"], jT["wrist"]
+        d = W - S
+        L = np.linalg.norm(d)
+        d /= L
+        l_u = np.linalg.norm(joints_S["elbow"] - joints_S["shoulder"])
+        l_f = np.linalg.norm(joints_S["wrist"] - joints_S["elbow"])
+        t_det = (det["elbow"] - S) @ d
+        bent = np.sqrt(max(0.0, 1.0 - float(a_u @ a_f) ** 2)) > np.sin(
+            np.deg2rad(config.joint_min_bend_deg))
+        s_det = sj if bent else config.joint_straight_elbow_sigma_m
+        w = config.joint_ratio_sigma_m ** 2 / (config.joint_ratio_sigma_m ** 2 + s_det ** 2)
+        t = t_det + (1.0 - w) * (L * l_u / (l_u + l_f) - t_det)
+        jT["elbow"] = det["elbow"] + (t - t_det) * d
+        shift["elbow"] = float(t - t_det)
+        evidence["elbow"] = "proportion" if not bent else "detected + proportion"
     return JointPlacement(jT, det, shift, evidence, past["wrist"], past["shoulder"])
 
 

@@ -102,6 +102,12 @@ class AlignmentConfig:
     # ... and a crossing farther than this (m) along either axis from the detected elbow is a bad
     # fit (a short or cut segment), not the elbow ...
     joint_bend_gate_m: float = 0.025
+    # Without a bend to read, the elbow is fused along the shoulder -> wrist line with the atlas's
+    # proportion of that length (sigma joint_ratio_sigma_m); a detected elbow on an arm bent by
+    # less than joint_min_bend_deg counts with joint_straight_elbow_sigma_m (a detector finds no
+    # bend there either) ...
+    joint_ratio_sigma_m: float = 0.015
+    joint_straight_elbow_sigma_m: float = 0.05
     # ... a visible end (the atlas's skin reaches as far past its joints as the target's) ...
     joint_end_sigma_m: float = 0.003
     # ... and an end that would move its joint by more than this is a cut, not the arm's end (the

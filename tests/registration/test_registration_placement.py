@@ -51,15 +51,20 @@ def test_joints_placed_from_the_cloud_beat_the_detected_ones(analytic, angle):
     assert placed.evidence["wrist"] == "visible end"
 
 
-def test_straight_arm_keeps_the_detected_elbow(analytic):
+def test_straight_arm_places_the_elbow_by_the_atlas_proportion(analytic):
     source, _, _ = analytic
     config = RegistrationConfig()
     pS, _, jS = PrepareSource(source, config)
     case = MakeCase("V2", 180.0, seed=2)
     pT, _, jT = PrepareTarget(case.target, config)
     placed = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
-    assert placed.evidence["elbow"] == "detected"
-    assert np.allclose(placed.joints["elbow"], jT["elbow"])
+    # No bend to read: the elbow goes (mostly) where the atlas's proportion of the shoulder ->
+    # wrist length puts it, between the placed ends.
+    assert placed.evidence["elbow"] == "proportion"
+    true = case.model.landmarks_A
+    d = true["wrist"] - true["shoulder"]
+    d /= np.linalg.norm(d)
+    assert abs((placed.joints["elbow"] - true["elbow"]) @ d) < 5e-3
 
 
 def test_path_is_clipped_at_the_end_of_the_visible_arm_and_says_so(analytic):
