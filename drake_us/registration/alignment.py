@@ -147,6 +147,28 @@ def _LineFit(p: np.ndarray, toward: np.ndarray):
     return c, (a if a @ toward >= 0 else -a)
 
 
+def _OutlineAxis(p: np.ndarray, a: np.ndarray, up: np.ndarray, slice_m: float = 0.01):
+    """``(point, direction)`` of a segment's axis in the arm's plane from its outline: the
+    midpoint between the seen surface's two sides (2nd and 98th percentiles across the axis) in
+    slices along ``a``. Unlike the surface's centroid it does not move towards whichever flank
+    the camera sees more of. None when fewer than three slices hold enough points."""
+    w = np.cross(up, a)
+    w /= np.linalg.norm(w)
+    t = p @ a
+    k = np.floor((t - t.min()) / slice_m).astype(int)
+    centres = []
+    for i in np.unique(k):
+        s = k == i
+        if s.sum() < 20:
+            continue
+        q = p[s]
+        lo, hi = np.percentile(q @ w, [2.0, 98.0])
+        centres.append((q @ a).mean() * a + 0.5 * (lo + hi) * w + (q @ up).mean() * up)
+    if len(centres) < 3:
+        return None
+    return _LineFit(np.asarray(centres), a)
+
+
 def _Fuse(detected: float, evidence: float | None, sigma_joint: float, sigma_ev: float):
     """Inverse-variance mean of a detected coordinate and the cloud's evidence (None: none)."""
     if evidence is None or not np.isfinite(evidence):
@@ -221,6 +243,13 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
               + _SurfaceAxes(cf, det["elbow"], det["wrist"])[:, 2])
         up /= np.linalg.norm(up)
         P = np.eye(3) - np.outer(up, up)
+        for which, pts in (("u", cu), ("f", cf)):
+            fit = _OutlineAxis(pts, a_u if which == "u" else a_f, up)
+            if fit is not None:
+                if which == "u":
+                    m_u, a_u = fit
+                else:
+                    m_f, a_f = fit
         pu, pf = P @ a_u, P @ a_f
         pu, pf = pu / np.linalg.norm(pu), pf / np.linalg.norm(pf)
         cp = float(pu @ pf)
@@ -266,6 +295,25 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         jT[name] = det[name] + (L - L_det) * a_T
         shift[name] = float(L - L_det)
         past[name] = float(end_T - L)
+    if evidence["elbow"] == "detected":
+        # No bend to read the elbow from. On a (nearly) straight arm a detector's elbow has
+        # nothing to go on either (joint_straight_elbow_sigma_m); the atlas's own proportion
+        # of the shoulder -> wrist length is the better prior there (joint_ratio_sigma_m).
+        S, W = jT["shoulder"], jT["wrist"]
+        d = W - S
+        L = np.linalg.norm(d)
+        d /= L
+        l_u = np.linalg.norm(joints_S["elbow"] - joints_S["shoulder"])
+        l_f = np.linalg.norm(joints_S["wrist"] - joints_S["elbow"])
+        t_det = (det["elbow"] - S) @ d
+        bent = np.sqrt(max(0.0, 1.0 - float(a_u @ a_f) ** 2)) > np.sin(
+            np.deg2rad(config.joint_min_bend_deg))
+        s_det = sj if bent else config.joint_straight_elbow_sigma_m
+        w = config.joint_ratio_sigma_m ** 2 / (config.joint_ratio_sigma_m ** 2 + s_det ** 2)
+        t = t_det + (1.0 - w) * (L * l_u / (l_u + l_f) - t_det)
+        jT["elbow"] = det["elbow"] + (t - t_det) * d
+        shift["elbow"] = float(t - t_det)
+        evidence["elbow"] = "proportion" if not bent else "detected + proportion"
     return JointPlacement(jT, det, shift, evidence, past["wrist"], past["shoulder"])
 
 
