@@ -89,3 +89,79 @@ def test_no_contact_lifts_off_and_goes_home(plan):
     assert np.allclose(data[cmd.Q_REF, -1], plan.q_home, atol=1e-6)
     steps = np.linalg.norm(np.diff(data[cmd.P_WPD], axis=1), axis=0)
     assert steps.max() < 0.2 * 0.001   # < 0.2 m/s anywhere
+
+
+def _RunSource(source_factory, plan, *, stop_at=None, pause=None, plan_at=None, end_s=None):
+    """Simulates a source alone (the tissue pushing back with the target force); returns (t, command log)."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import LeafSystem
+
+    builder = DiagramBuilder()
+    source = builder.AddSystem(source_factory())
+    wrench = builder.AddSystem(ConstantVectorSource([0, 0, 0, 0, 0, plan.config.target_force_N]))
+    builder.Connect(wrench.get_output_port(), source.GetInputPort("probe_wrench"))
+
+    def Step(times_values):
+        traj = PiecewisePolynomial.ZeroOrderHold([0.0] + [t for t, _ in times_values] + [1e4],
+                                                 [[0.0] + [v for _, v in times_values] + [times_values[-1][1]]])
+        return builder.AddSystem(TrajectorySource(traj))
+
+    if stop_at is not None:
+        builder.Connect(Step([(stop_at, 1.0)]).get_output_port(), source.GetInputPort("stop"))
+    if pause is not None:
+        builder.Connect(Step([(pause[0], 1.0), (pause[1], 0.0)]).get_output_port(), source.GetInputPort("pause"))
+    if plan_at is not None:
+        class PlanLater(LeafSystem):
+            def __init__(self):
+                super().__init__()
+                self.DeclareAbstractOutputPort("plan", lambda: AbstractValue.Make(None),
+                                               lambda c, o: o.set_value(plan if c.get_time() >= plan_at else None))
+
+        builder.Connect(builder.AddSystem(PlanLater()).get_output_port(), source.GetInputPort("plan"))
+    log = LogVectorOutput(source.get_command_output_port(), builder, 0.001)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(end_s)
+    found = log.FindLog(simulator.get_context())
+    return found.sample_times(), found.data()
+
+
+def test_without_a_plan_the_source_holds_home_until_one_arrives(plan):
+    from drake_us.planning.trajectory_source import ScanTrajectorySource as Source
+
+    X_home = plan.approach.poses.GetPose(0.0)
+    t, data = _RunSource(lambda: Source(None, config=plan.config, q_home=plan.q_home, X_WP_home=X_home),
+                         plan, plan_at=0.5, end_s=1.0)
+    wait = data[cmd.PHASE] == Phase.WAIT
+    assert wait[t < 0.49].all() and not wait[t > 0.52].any()
+    assert np.allclose(data[cmd.P_WPD][:, wait], X_home.translation()[:, None])
+    assert np.allclose(data[cmd.Q_REF][:, wait], np.asarray(plan.q_home)[:, None])
+    assert set(np.unique(data[cmd.PHASE][~wait])) == {Phase.APPROACH}
+
+
+def test_a_stop_mid_scan_lifts_off_along_the_beam_and_holds(plan):
+    t_stop = plan.approach.duration + 3.0
+    t, data = _RunSource(lambda: ScanTrajectorySource(plan), plan, stop_at=t_stop, end_s=t_stop + 3.0)
+    phases = data[cmd.PHASE]
+    k = np.searchsorted(t, t_stop + 0.01)
+    assert phases[k - 20] == Phase.SCAN and phases[k] == Phase.LIFTOFF
+    assert phases[-1] == Phase.DONE and Phase.HOME not in set(phases)
+    p_stop, p_end = data[cmd.P_WPD, k - 1], data[cmd.P_WPD, -1]
+    beam = data[cmd.R_WPD, k - 1].reshape(3, 3)[:, 2]
+    lift = p_end - p_stop
+    # Straight back along the beam by the hover distance, force regulation off.
+    assert np.linalg.norm(lift + plan.config.hover_distance_m * beam) < 1e-3
+    assert data[cmd.TARGET_FORCE, -1] == 0.0
+    assert np.max(np.abs(np.diff(data[cmd.P_WPD][:, k - 1:], axis=1))) < 2e-4  # no jump
+
+
+def test_a_pause_holds_the_scan_in_place_then_it_goes_on(plan):
+    t0 = plan.approach.duration + 2.0
+    t, data = _RunSource(lambda: ScanTrajectorySource(plan), plan, pause=(t0, t0 + 0.5), end_s=t0 + 1.5)
+    held = (t > t0 + 0.01) & (t < t0 + 0.49)
+    assert (data[cmd.PHASE][held] == Phase.SCAN).all()
+    p = data[cmd.P_WPD][:, held]
+    assert np.max(np.linalg.norm(p - p[:, :1], axis=0)) < 1e-6
+    assert np.allclose(data[cmd.V_WPD][:, held], 0.0)
+    after = (t > t0 + 0.6) & (t < t0 + 1.4)
+    moved = np.linalg.norm(data[cmd.P_WPD][:, after][:, -1] - data[cmd.P_WPD][:, after][:, 0])
+    assert moved > 0.5 * plan.config.timing.scan_speed_m_s * 0.8
