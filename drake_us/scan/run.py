@@ -302,7 +302,10 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     # Registration against the volunteer's own skin trajectory.
     held = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
     figures["registration_message"] = held.message
-    figures["poses_turned_to_max_tilt"] = int(pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context)).turned_poses)
+    planner = pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context))
+    figures["poses_turned_to_max_tilt"] = int(planner.turned_poses)
+    if planner.plan is not None:
+        figures["planned_scan_s"] = float(planner.plan.scan.duration)
     if held.converged and len(held.poses):
         reg = out / "registration"
         reg.mkdir(exist_ok=True)

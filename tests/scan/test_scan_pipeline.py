@@ -85,24 +85,20 @@ def test_frames_that_stop_for_half_a_second_hold_the_scan_then_it_goes_on(tmp_pa
     log = _ForceLog(run)
     scan = log["phase"] == "scan"
     t = log["t"][scan]
-    # The path's clock stood still while the frames were missing: the scan took longer by about
-    # the drop (less the watchdog's timeout before it noticed).
+    # The path's clock stood still while the frames were missing: the scan phase took longer than
+    # planned by the drop, less the watchdog's timeout before it noticed.
     from drake_us.scan.config import ScanPipelineConfig
 
     timeout = ScanPipelineConfig().frame_timeout_s
     reference = json.loads((run / "report.json").read_text())
-    assert t[-1] - t[0] > 0.5 - timeout - 0.05 + _PlannedScanSeconds(run) - 0.05
+    extra = (t[-1] - t[0]) - reference["planned_scan_s"]
+    assert 0.5 - timeout - 0.05 <= extra <= 0.5 + 0.05, extra
     # Pressing the whole time, never near the limit.
     assert np.max(log["true_force_N"][scan]) < 10.0 and np.min(log["true_force_N"][scan]) > 2.0
     # No frame was recorded inside the gap: the folder keeps the real acquisition times.
     times = np.genfromtxt(run / "ultrasound" / "frames.csv", delimiter=",", names=True)["t"]
     assert np.max(np.diff(times)) >= 0.45
     assert reference["visible_fraction"] >= 0.95
-
-
-def _PlannedScanSeconds(run) -> float:
-    log = _ForceLog(run)
-    return float(np.count_nonzero(log["phase"] == "scan")) * 0.001 - 0.5
 
 
 @pytest.mark.slow
