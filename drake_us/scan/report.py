@@ -212,10 +212,15 @@ def _ReconstructionSection(run: Path, status: str) -> str:
                 ("length_mm", "length (mm)"), ("frames_used", "frames used"),
                 ("radius_error_mean_mm", "radius error, mean (mm)"),
                 ("radius_error_max_mm", "radius error, max (mm)"),
-                ("surface_within_0_4mm", "surface within 0.4 mm (fraction)"))
+                ("surface_within_0_4mm", "surface within 0.4 mm, as reconstructed (fraction)"))
+        rows = [(label, rec.get(k)) for k, label in keys if k in rec]
+        # The paper's figure: after the rigid registration of the US vessel to the truth.
+        aligned = (rec.get("after_icp") or {}).get("surface_within_0_4mm")
+        if aligned is not None:
+            rows.append(("surface within 0.4 mm, after rigid alignment (fraction)", aligned))
         parts.append("<table>" + "".join(
-            f'<tr><td>{_E(label)}</td><td class="num">{_E(FormatValue(rec.get(k), "{:.4g}"))}</td></tr>'
-            for k, label in keys if k in rec) + "</table>")
+            f'<tr><td>{_E(label)}</td><td class="num">{_E(FormatValue(value, "{:.4g}"))}</td></tr>'
+            for label, value in rows) + "</table>")
     else:
         parts.append(_Missing("reconstruction figures", "no readable reconstruction/report.json", status))
     for name, caption in (("radii.png", "radius per sub-segment against the truth"),
