@@ -118,39 +118,45 @@ class UltrasoundDropout(LeafSystem):
         - ultrasound.mask
 
     The window starts ``start_s`` after the trajectory source entered the scan phase and lasts
-    ``duration_s``; what is passed on lives in abstract state, refreshed every ``period_s``.
+    ``duration_s``; what is passed on lives in abstract state (as numpy arrays), refreshed every
+    ``period_s``.
     """
 
-    def __init__(self, start_s: float, duration_s: float, period_s: float, blank_image):
+    def __init__(self, start_s: float, duration_s: float, period_s: float, width_px: int, height_px: int):
         super().__init__()
-        self._start, self._duration = float(start_s), float(duration_s)
         from pydrake.systems.sensors import ImageGrey8U
 
-        image_model = AbstractValue.Make(blank_image)
-        self._ins = {
-            "ultrasound.image": self.DeclareAbstractInputPort("ultrasound.image", image_model),
-            "ultrasound.X_BP": self.DeclareAbstractInputPort(
-                "ultrasound.X_BP", AbstractValue.Make(RigidTransform())),
-            "ultrasound.mask": self.DeclareAbstractInputPort("ultrasound.mask", image_model),
-        }
+        self._start, self._duration = float(start_s), float(duration_s)
+        blank = np.zeros((height_px, width_px), np.uint8)
+        image_model = AbstractValue.Make(ImageGrey8U(width_px, height_px))
+        self._image_in = self.DeclareAbstractInputPort("ultrasound.image", image_model)
         self._time_in = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
+        self._pose_in = self.DeclareAbstractInputPort("ultrasound.X_BP", AbstractValue.Make(RigidTransform()))
+        self._mask_in = self.DeclareAbstractInputPort("ultrasound.mask", image_model)
         self._phase_in = self.DeclareVectorInputPort("phase", 1)
-        held = {"ultrasound.image": blank_image, "ultrasound.X_BP": RigidTransform(),
-                "ultrasound.mask": blank_image, "t": -1.0, "scan_t0": -1.0}
+        held = dict(image=blank, mask=blank, X_BP=RigidTransform(), t=-1.0, scan_t0=-1.0, dropping=False)
         self._state = self.DeclareAbstractState(AbstractValue.Make(held))
         # Just after the source's frame (offset 0) and before the segmenter (a third of a period).
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.1 * period_s, self._Pass)
         ticket = {self.abstract_state_ticket(self._state)}
-        for name in ("ultrasound.image", "ultrasound.mask"):
-            self.DeclareAbstractOutputPort(name, lambda: AbstractValue.Make(ImageGrey8U()),
-                                           lambda c, o, n=name: o.set_value(self._Held(c)[n]),
-                                           prerequisites_of_calc=ticket)
-        self.DeclareAbstractOutputPort("ultrasound.X_BP", lambda: AbstractValue.Make(RigidTransform()),
-                                       lambda c, o: o.set_value(self._Held(c)["ultrasound.X_BP"]),
+
+        def ToImage(array):
+            image = ImageGrey8U(array.shape[1], array.shape[0])
+            image.mutable_data[:, :, 0] = array
+            return image
+
+        self.DeclareAbstractOutputPort("ultrasound.image", lambda: AbstractValue.Make(ImageGrey8U()),
+                                       lambda c, o: o.set_value(ToImage(self._Held(c)["image"])),
                                        prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort("ultrasound.timestamp", 1,
                                      lambda c, o: o.SetAtIndex(0, self._Held(c)["t"]),
                                      prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort("ultrasound.X_BP", lambda: AbstractValue.Make(RigidTransform()),
+                                       lambda c, o: o.set_value(self._Held(c)["X_BP"]),
+                                       prerequisites_of_calc=ticket)
+        self.DeclareAbstractOutputPort("ultrasound.mask", lambda: AbstractValue.Make(ImageGrey8U()),
+                                       lambda c, o: o.set_value(ToImage(self._Held(c)["mask"])),
+                                       prerequisites_of_calc=ticket)
 
     def _Held(self, context) -> dict:
         return context.get_abstract_state(self._state).get_value()
@@ -162,12 +168,13 @@ class UltrasoundDropout(LeafSystem):
             held["scan_t0"] = t
         s = t - held["scan_t0"] if held["scan_t0"] >= 0 else -1.0
         if self._duration > 0 and self._start <= s < self._start + self._duration:
-            if held.get("dropping") is None:
+            if not held["dropping"]:
                 _log.warning("t=%.3f s: fault: ultrasound frames stop for %.2f s", t, self._duration)
                 held["dropping"] = True
         else:
-            for name, port in self._ins.items():
-                held[name] = port.Eval(context)
+            held["image"] = np.array(self._image_in.Eval(context).data[:, :, 0])
+            held["mask"] = np.array(self._mask_in.Eval(context).data[:, :, 0])
+            held["X_BP"] = self._pose_in.Eval(context)
             held["t"] = float(self._time_in.Eval(context)[0])
         state.get_mutable_abstract_state(self._state).set_value(held)
         return EventStatus.Succeeded()
@@ -301,10 +308,8 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     frames = {name: ultrasound.GetOutputPort(name) for name in
               ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP", "ultrasound.mask")}
     if c.faults.ultrasound_drop_s > 0:
-        from pydrake.systems.sensors import ImageGrey8U
-
         dropout = builder.AddSystem(UltrasoundDropout(c.faults.ultrasound_drop_start_s, c.faults.ultrasound_drop_s,
-                                                      period, ImageGrey8U(simulator.W, simulator.H)))
+                                                      period, simulator.W, simulator.H))
         for name, port in frames.items():
             builder.Connect(port, dropout.GetInputPort(name))
         builder.Connect(source.GetOutputPort("phase"), dropout.GetInputPort("phase"))
