@@ -186,3 +186,20 @@ def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(
     sign = np.sign(off[0])
     overshoot = {s: max(0.0, float(np.max(-sign * o))) for s, (_, o) in results.items()}
     assert overshoot[1.0] > overshoot[0.8] + 0.2e-3, overshoot
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--volunteer", "V9"], "--volunteer must be one of"),
+    (["--volunteer", "V1", "--elbow-deg", "500"], "--elbow-deg must lie in"),
+    (["--volunteer", "V1", "--config", "BAD"], "is not valid"),
+    (["--volunteer", "V1", "--path", "p.csv"], "--path and --scenario-name are for"),
+])
+def test_scan_command_refuses_bad_input_in_one_line(tmp_path, capsys, args, message):
+    from drake_us.cli import main
+
+    (tmp_path / "BAD").write_text("scan: [1, 2\n")
+    args = [str(tmp_path / "BAD") if a == "BAD" else a for a in args]
+    assert main(["scan", *args, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "run" / "force_log.csv").exists()
