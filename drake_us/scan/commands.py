@@ -86,22 +86,11 @@ def _RunScan(args: argparse.Namespace) -> int:
         return _RunVolunteerScan(args)
     from drake_us.control.config import LoadScanRunConfig
     from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
-    from drake_us.control.force_sensor import ValidateForceSensorConfig
-    from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
-    from drake_us.control.safety import ValidateSafetyConfig
     from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray
     from drake_us.planning.scan_plan import PlanScan
     from drake_us.scenario import LoadScenario
 
-    run = LoadScanRunConfig(args.config)
-    if args.target_force is not None:
-        run.scan.target_force_N = args.target_force
-    if args.scan_speed is not None:
-        run.scan.timing.scan_speed_m_s = args.scan_speed
-    run.impedance.target_force_N = run.scan.target_force_N
-    ValidateSafetyConfig(run.safety)
-    ValidateImpedanceConfig(run.impedance, force_limit_N=run.safety.force_limit_N)
-    ValidateForceSensorConfig(run.force_sensor)
+    run = _OverrideAndValidate(LoadScanRunConfig(args.config), args)
 
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
     if scenario.hardware:
@@ -132,19 +121,14 @@ def _RunScan(args: argparse.Namespace) -> int:
     return 0
 
 
-def _RunVolunteerScan(args: argparse.Namespace) -> int:
+def _OverrideAndValidate(config, args: argparse.Namespace):
+    """``--target-force`` / ``--scan-speed`` applied to a config with ``scan``, ``impedance``,
+    ``safety`` and ``force_sensor`` sections (ScanRunConfig, ScanPipelineConfig), the controller's
+    force target tied to the plan's, and every section checked before anything runs."""
     from drake_us.control.force_sensor import ValidateForceSensorConfig
     from drake_us.control.hybrid_impedance import ValidateImpedanceConfig
     from drake_us.control.safety import ValidateSafetyConfig
-    from drake_us.scan.config import LoadScanPipelineConfig
-    from drake_us.scan.run import RunScanCase
 
-    if args.path is not None or args.scenario_name != "SimScan":
-        raise DrakeUsError("--volunteer plans its own path on the SimScan station; --path and "
-                           "--scenario-name are for the path-following scan")
-    if args.out is None:
-        raise DrakeUsError("--volunteer needs --out RUN, the run folder")
-    config = LoadScanPipelineConfig(args.config)
     if args.target_force is not None:
         config.scan.target_force_N = args.target_force
     if args.scan_speed is not None:
@@ -153,6 +137,19 @@ def _RunVolunteerScan(args: argparse.Namespace) -> int:
     ValidateSafetyConfig(config.safety)
     ValidateImpedanceConfig(config.impedance, force_limit_N=config.safety.force_limit_N)
     ValidateForceSensorConfig(config.force_sensor)
+    return config
+
+
+def _RunVolunteerScan(args: argparse.Namespace) -> int:
+    from drake_us.scan.config import LoadScanPipelineConfig
+    from drake_us.scan.run import RunScanCase
+
+    if args.path is not None or args.scenario_name != "SimScan":
+        raise DrakeUsError("--volunteer plans its own path on the SimScan station; --path and "
+                           "--scenario-name are for the path-following scan")
+    if args.out is None:
+        raise DrakeUsError("--volunteer needs --out RUN, the run folder")
+    config = _OverrideAndValidate(LoadScanPipelineConfig(args.config), args)
     elbow = args.elbow_deg if args.elbow_deg is not None else config.elbow_deg
     meshcat = None
     if args.meshcat:
