@@ -26,7 +26,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.primitives import Adder
+from pydrake.systems.primitives import Adder, ConstantValueSource
 
 from drake_us.errors import DrakeUsError
 from drake_us.planning.command import Phase
@@ -139,11 +139,7 @@ class UltrasoundDropout(LeafSystem):
         # Just after the source's frame (offset 0) and before the segmenter (a third of a period).
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.1 * period_s, self._Pass)
         ticket = {self.abstract_state_ticket(self._state)}
-
-        def ToImage(array):
-            image = ImageGrey8U(array.shape[1], array.shape[0])
-            image.mutable_data[:, :, 0] = array
-            return image
+        from drake_us.imaging.systems import _ToImage as ToImage
 
         self.DeclareAbstractOutputPort("ultrasound.image", lambda: AbstractValue.Make(ImageGrey8U()),
                                        lambda c, o: o.set_value(ToImage(self._Held(c)["image"])),
@@ -178,19 +174,6 @@ class UltrasoundDropout(LeafSystem):
             held["t"] = float(self._time_in.Eval(context)[0])
         state.get_mutable_abstract_state(self._state).set_value(held)
         return EventStatus.Succeeded()
-
-
-class _BlankDepth(LeafSystem):
-    """A fault: the camera's depth with every pixel invalid (no frame from the camera)."""
-
-    def __init__(self, width: int, height: int):
-        super().__init__()
-        from pydrake.systems.sensors import ImageDepth32F
-
-        self._image = ImageDepth32F(width, height)
-        self._image.mutable_data[...] = 0.0
-        self.DeclareAbstractOutputPort("depth_image", lambda: AbstractValue.Make(self._image),
-                                       lambda c, o: o.set_value(self._image))
 
 
 def _SimulatedPatient(subject: str, elbow_deg: float, work_dir: Path, X_WA: RigidTransform) -> PatientModel:
@@ -254,7 +237,12 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     builder.Connect(station.GetOutputPort("camera.rgb_image"), camera.GetInputPort("rgb_image"))
     builder.Connect(station.GetOutputPort("camera.X_BC"), camera.GetInputPort("X_BC"))
     if c.faults.camera_missing:
-        blank = builder.AddSystem(_BlankDepth(intrinsics.width, intrinsics.height))
+        from pydrake.systems.sensors import ImageDepth32F
+
+        # Every pixel invalid (0), as from a camera that sends nothing.
+        blank = ImageDepth32F(intrinsics.width, intrinsics.height)
+        blank.mutable_data[...] = 0.0
+        blank = builder.AddSystem(ConstantValueSource(AbstractValue.Make(blank)))
         builder.Connect(blank.get_output_port(), camera.GetInputPort("depth_image"))
     else:
         builder.Connect(station.GetOutputPort("camera.depth_image"), camera.GetInputPort("depth_image"))
@@ -269,7 +257,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     source_S, path_S = atlas_source if atlas_source is not None else DefaultAtlasSource(c.registration)
     registration = builder.AddSystem(RegistrationSystem(source_S, path_S, c.registration, poll_period_s=0.01))
     if c.faults.registration_fails:
-        empty = builder.AddSystem(_ConstantAbstract(np.zeros((0, 3))))
+        empty = builder.AddSystem(ConstantValueSource(AbstractValue.Make(np.zeros((0, 3)))))
         builder.Connect(empty.get_output_port(), registration.GetInputPort("target_cloud"))
     else:
         builder.Connect(perception.GetOutputPort("target_cloud"), registration.GetInputPort("target_cloud"))
@@ -383,14 +371,6 @@ class _LookTrigger(LeafSystem):
 
     def _Calc(self, context, output):
         output.SetAtIndex(0, 1.0 if context.get_time() >= self._t - 1e-9 else 0.0)
-
-
-class _ConstantAbstract(LeafSystem):
-    def __init__(self, value):
-        super().__init__()
-        self._value = value
-        self.DeclareAbstractOutputPort("value", lambda: AbstractValue.Make(value),
-                                       lambda c, o: o.set_value(self._value))
 
 
 class ScanSceneDrawer(LeafSystem):
