@@ -54,10 +54,13 @@ class PatientConfig:
     model: str = "package://drake_us/scene/placeholder_arm.sdf"
     # Pose of the arm frame A in the world W.
     X_WA: Transform = dataclasses.field(default_factory=Transform)
-    # Simulation only: mount the arm on a vertical prismatic joint whose height (m, along W's z,
+    # Simulation only: mount the arm on a prismatic joint whose travel (m, along lift_axis_W,
     # from X_WA) follows the station input `patient.lift_height`, to test what the robot does
     # when the patient moves under the probe. False welds the arm to the world.
     lift_joint: bool = False
+    # Direction of that joint in the world W (normalised; default straight up: a rising arm;
+    # [1, 0, 0] slides the arm across the table, sideways to an arm lying along W's y).
+    lift_axis_W: typing.List[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 1.0])
     # Bandwidth of the lift servo, Hz (stiff enough that contact forces barely deflect it).
     lift_servo_hz: float = 30.0
 

@@ -190,13 +190,21 @@ def AddStationModels(scenario: Scenario, plant: MultibodyPlant, *, with_scene: b
         patient_frame = plant.GetFrameByName("__model__", patient)
         if scenario.patient.lift_joint if lift_joint is None else lift_joint:
             mount = plant.AddFrame(FixedOffsetFrame("patient_mount", plant.world_frame(), X_WA))
-            lift = plant.AddJoint(
-                PrismaticJoint("patient_lift", mount, patient_frame, [0.0, 0.0, 1.0])
-            )
+            lift = plant.AddJoint(PrismaticJoint(
+                "patient_lift", mount, patient_frame, X_WA.rotation().inverse() @ _LiftAxis(scenario)))
             plant.AddJointActuator("patient_lift", lift)
         else:
             plant.WeldFrames(plant.world_frame(), patient_frame, X_WA)
     return instances
+
+
+def _LiftAxis(scenario: Scenario) -> np.ndarray:
+    """The patient lift joint's unit direction in W."""
+    axis = np.asarray(scenario.patient.lift_axis_W, dtype=float)
+    norm = np.linalg.norm(axis) if axis.shape == (3,) and np.all(np.isfinite(axis)) else 0.0
+    if norm < 1e-9:
+        raise DrakeUsError(f"patient.lift_axis_W must be a nonzero 3-vector, got {scenario.patient.lift_axis_W}")
+    return axis / norm
 
 
 def _FilterStaticCollisions(plant: MultibodyPlant, scene_graph: SceneGraph, instances) -> None:
@@ -294,8 +302,9 @@ def _MakeSimStation(scenario: Scenario, meshcat: Meshcat | None, *, camera: bool
         patient = instances["patient"]
         mass_kg = sum(plant.get_body(i).default_mass() for i in plant.GetBodyIndices(patient))
         servo = builder.AddSystem(
+            # Gravity's pull along the joint is what the servo feeds forward (none sideways).
             PatientLiftServo(mass_kg=mass_kg, bandwidth_hz=scenario.patient.lift_servo_hz,
-                             gravity_m_s2=-plant.gravity_field().gravity_vector()[2])
+                             gravity_m_s2=-plant.gravity_field().gravity_vector() @ _LiftAxis(scenario))
         )
         builder.Connect(plant.get_state_output_port(patient), servo.get_state_input_port())
         builder.Connect(servo.get_force_output_port(), plant.get_actuation_input_port(patient))

@@ -8,6 +8,7 @@ from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 from pydrake.systems.analysis import Simulator
 
+from drake_us.errors import DrakeUsError
 from drake_us.scenario import LoadScenario
 from drake_us.station import MakeScanStation
 
@@ -141,3 +142,29 @@ def test_patient_lift_joint_follows_its_input(scenario_file):
     lift.FixValue(context, [0.01])
     simulator.AdvanceTo(0.25)
     assert joint.get_translation(plant.GetMyContextFromRoot(context)) == pytest.approx(0.01, abs=2e-4)
+
+
+def test_patient_lift_joint_slides_the_arm_along_its_world_axis(scenario_file):
+    # Sideways across the table: the arm (its model frame) moves along W's x, not up.
+    scenario = LoadScenario(filename=scenario_file, scenario_name="SimScan")
+    scenario.patient.lift_joint = True
+    scenario.patient.lift_axis_W = [2.0, 0.0, 0.0]  # normalised by the station
+    station = MakeScanStation(scenario)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    _HoldHome(station, context, scenario)
+    station.GetInputPort("patient.lift_height").FixValue(context, [0.02])
+    simulator.AdvanceTo(0.3)
+    plant = station.GetSubsystemByName("plant")
+    patient = plant.GetModelInstanceByName("patient")
+    X_WA = plant.GetFrameByName("__model__", patient).CalcPoseInWorld(plant.GetMyContextFromRoot(context))
+    moved = X_WA.translation() - scenario.patient.X_WA.GetDeterministicValue().translation()
+    np.testing.assert_allclose(moved, [0.02, 0.0, 0.0], atol=5e-4)
+
+
+def test_patient_lift_axis_must_be_a_direction(scenario_file):
+    scenario = LoadScenario(filename=scenario_file, scenario_name="SimScan")
+    scenario.patient.lift_joint = True
+    scenario.patient.lift_axis_W = [0.0, 0.0, 0.0]
+    with pytest.raises(DrakeUsError, match="lift_axis_W"):
+        MakeScanStation(scenario)

@@ -1,4 +1,5 @@
-"""The perception stage's Drake shells: ``CameraSource``, ``SimulatedKeypoints``, ``ArmPerception``.
+"""The perception stage's Drake shells: ``CameraSource``, ``SimulatedKeypoints``, ``ArmPerception``,
+``PatientMotionMonitor``.
 
 Each is a thin LeafSystem over the functional core. Nothing changes in attributes: random draws
 (depth noise, keypoint noise) are seeded by ``(seed, frame index)`` with the frame index
@@ -8,11 +9,12 @@ Each is a thin LeafSystem over the functional core. Nothing changes in attribute
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import EventStatus, LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U
 
 from drake_us.errors import DrakeUsError
@@ -21,6 +23,10 @@ from drake_us.perception.clouds import CloudConfig, JointPositions, MaskCloud, S
 from drake_us.perception.extraction import JOINT_NAMES, ArmExtractionConfig, ExtractArm
 from drake_us.perception.keypoints import (
     JointKeypoints, SimulatedKeypointConfig, SimulatedKeypointDetector)
+from drake_us.perception.motion import (
+    CompareArmSurface, MotionMonitorConfig, MotionVerdict, UpdateVerdict)
+
+_log = logging.getLogger(__name__)
 
 
 def _DepthArray(image) -> np.ndarray:
@@ -259,3 +265,86 @@ class ArmPerception(LeafSystem):
 
     def _CalcJoints(self, context, output):
         output.set_value(dict(self._Target(context).joints_B))
+
+
+@dataclasses.dataclass
+class _MotionState:
+    """PatientMotionMonitor's abstract state; never changed once made (a new one per update),
+    so Drake's per-update copies share it."""
+
+    ref_depth: np.ndarray | None = None
+    arm_mask: np.ndarray | None = None
+    verdict: MotionVerdict = dataclasses.field(default_factory=MotionVerdict)
+    # Why no reference was taken (the frame the plan failed on); "" while none was tried.
+    no_reference: str = ""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+class PatientMotionMonitor(LeafSystem):
+    """Watches the camera for the patient's arm leaving the place it was planned on.
+
+    .. pydrake_system::
+
+        name: PatientMotionMonitor
+        input_ports:
+        - depth_image
+        - target
+        - phase
+        output_ports:
+        - moved
+
+    ``depth_image``: the camera's depth (CameraSource's); ``target``: ArmPerception's ``target``
+    (its masks), read once, at ``look_time_s`` together with the frame it was made from (the
+    plan's frame); ``phase``: the trajectory source's. While the phase is one of
+    ``watched_phases`` (the robot near the patient: approach, descend, scan) the frame is
+    compared every ``config.period_s`` with the reference (drake_us.perception.motion);
+    ``moved`` (1,) becomes 1 for good once the arm moved (wire it to the trajectory source's
+    ``stop``). Other phases read no frame, so the camera renders nothing then.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, look_time_s: float, watched_phases,
+                 config: MotionMonitorConfig | None = None):
+        super().__init__()
+        self._config = config or MotionMonitorConfig()
+        self._watched = {int(p) for p in watched_phases}
+        W, H = intrinsics.width, intrinsics.height
+        self._depth_in = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F(W, H)))
+        self._target_in = self.DeclareAbstractInputPort("target", AbstractValue.Make(None))
+        self._phase_in = self.DeclareVectorInputPort("phase", 1)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_MotionState()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._config.period_s, float(look_time_s), self._Update)
+        self.DeclareVectorOutputPort(
+            "moved", 1, lambda c, o: o.SetAtIndex(0, 1.0 if self.Held(c).verdict.moved else 0.0),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+
+    def Held(self, context) -> _MotionState:
+        return context.get_abstract_state(self._state).get_value()
+
+    def _Update(self, context, state):
+        held = self.Held(context)
+        if not self._config.enabled or held.verdict.moved:
+            return EventStatus.DidNothing()
+        if held.ref_depth is None:
+            if held.no_reference:
+                return EventStatus.DidNothing()
+            try:
+                target = self._target_in.Eval(context)
+                new = _MotionState(ref_depth=_DepthArray(self._depth_in.Eval(context)),
+                                   arm_mask=target.forearm_mask | target.upperarm_mask)
+            except DrakeUsError as e:
+                # No arm in the plan's frame: the registration fails on it too, nothing moves.
+                new = _MotionState(no_reference=str(e) or "no arm in the frame")
+        elif int(self._phase_in.Eval(context)[0]) in self._watched:
+            change = CompareArmSurface(held.ref_depth, held.arm_mask,
+                                       _DepthArray(self._depth_in.Eval(context)), self._config)
+            verdict = UpdateVerdict(held.verdict, change, context.get_time(), self._config)
+            if verdict.moved:
+                _log.warning("%s", verdict.message)
+            new = dataclasses.replace(held, verdict=verdict)
+        else:
+            return EventStatus.DidNothing()
+        state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()

@@ -9,17 +9,20 @@ repeated with ``--config RUN/config.yaml``. Example (any subset)::
     scan: {target_force_N: 4.0, timing: {scan_speed_m_s: 0.008}}
     centering: {sigma: 0.8}
     faults: {ultrasound_drop_start_s: 5.0, ultrasound_drop_s: 0.5}
+    # or: faults: {arm_move_m: 0.02, arm_move_start_s: 3.0}
 """
 
 # No `from __future__ import annotations`: yaml_load_typed needs real field types.
 
 import dataclasses
+import typing
 from pathlib import Path
 
 from drake_us.control.force_sensor import ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig
 from drake_us.control.safety import SafetyConfig
 from drake_us.imaging.config import UltrasoundConfig
+from drake_us.perception.motion import MotionMonitorConfig
 from drake_us.planning.scan_plan import ScanConfig
 from drake_us.registration.config import RegistrationConfig
 from drake_us.segmentation.config import CenteringConfig
@@ -56,6 +59,13 @@ class FaultConfig:
     # A registration error: the registered path moved this far across the artery (along each
     # probe pose's x axis, the image's lateral direction) before planning, m.
     path_lateral_offset_m: float = 0.0
+    # The patient moves: the arm slides arm_move_m along arm_move_direction_W (world frame; the
+    # default is sideways across the table) over arm_move_duration_s (minimum jerk), starting
+    # arm_move_start_s after the scan phase began (m, s; 0 m = the arm stays still).
+    arm_move_m: float = 0.0
+    arm_move_start_s: float = 3.0
+    arm_move_duration_s: float = 0.5
+    arm_move_direction_W: typing.List[float] = dataclasses.field(default_factory=lambda: [1.0, 0.0, 0.0])
 
 
 @dataclasses.dataclass
@@ -92,6 +102,9 @@ class ScanPipelineConfig:
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
     ultrasound: UltrasoundConfig = dataclasses.field(default_factory=UltrasoundConfig)
     centering: CenteringConfig = dataclasses.field(default_factory=_PipelineCentering)
+    # The camera keeps watching the arm while the robot is near it; an arm that left the place
+    # it was planned on stops the scan (lift off along the beam).
+    motion_monitor: MotionMonitorConfig = dataclasses.field(default_factory=MotionMonitorConfig)
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
 
 

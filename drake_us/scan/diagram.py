@@ -62,7 +62,7 @@ class ScanDiagram:
         # Station inputs the loop does not drive stay reachable under their own names.
         for i in range(station.num_input_ports()):
             port = station.get_input_port(i)
-            if port.get_name() != "iiwa.torque":
+            if port.get_name() != "iiwa.torque" and not _IsConnected(builder, port):
                 builder.ExportInput(port, port.get_name())
         builder.ExportOutput(source.GetOutputPort("phase"), "phase")
         builder.ExportOutput(supervisor.GetOutputPort("status"), "supervisor_status")

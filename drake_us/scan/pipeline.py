@@ -7,6 +7,8 @@
         -> station.iiwa.torque
     station.body_poses -> probe pose -> SimulatedUltrasoundSource -> ArterySegmenter
         -> CenteringSystem -> ScanTrajectorySource.lateral_correction (and .stop)
+    CameraSource (again, while the robot is near the arm) -> PatientMotionMonitor
+        -> ScanTrajectorySource.stop
     ultrasound frames + predicted masks (+ the simulator's masks) -> FrameFolderRecorder
 
 The phases run in simulated time: look (the camera frame at ``look_time_s``), register and plan
@@ -65,6 +67,7 @@ class ScanPipeline:
     centering: LeafSystem
     recorder: LeafSystem
     watchdog: LeafSystem
+    motion_monitor: LeafSystem
     # The Meshcat layers of the scan (None without Meshcat).
     drawer: LeafSystem | None = None
 
@@ -176,6 +179,45 @@ class UltrasoundDropout(LeafSystem):
         return EventStatus.Succeeded()
 
 
+class ArmMotionFault(LeafSystem):
+    """A fault: the patient moves. ``lift`` (1,) is the travel of the station's patient joint,
+    m: 0, then a minimum-jerk ramp to ``distance_m`` over ``duration_s`` that starts
+    ``start_s`` after the trajectory source entered the scan phase.
+
+    .. pydrake_system::
+
+        name: ArmMotionFault
+        input_ports:
+        - phase
+        output_ports:
+        - lift
+
+    The scan's start time is latched in discrete state (checked every ``period_s``).
+    """
+
+    def __init__(self, distance_m: float, start_s: float, duration_s: float, period_s: float = 0.01):
+        super().__init__()
+        self._d, self._start, self._T = float(distance_m), float(start_s), max(float(duration_s), 1e-3)
+        self._phase_in = self.DeclareVectorInputPort("phase", 1)
+        self._t0 = self.DeclareDiscreteState([-1.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Latch)
+        self.DeclareVectorOutputPort("lift", 1, self._CalcLift,
+                                     prerequisites_of_calc={self.time_ticket(),
+                                                            self.discrete_state_ticket(self._t0)})
+
+    def _Latch(self, context, discrete_state):
+        t0 = context.get_discrete_state(self._t0).GetAtIndex(0)
+        if t0 < 0 and int(self._phase_in.Eval(context)[0]) == Phase.SCAN:
+            _log.warning("t=%.3f s: fault: the arm will move %.1f cm %.1f s into the scan",
+                         context.get_time(), 100 * self._d, self._start)
+            discrete_state.get_mutable_vector(self._t0).SetAtIndex(0, context.get_time())
+
+    def _CalcLift(self, context, output):
+        t0 = context.get_discrete_state(self._t0).GetAtIndex(0)
+        s = 0.0 if t0 < 0 else float(np.clip((context.get_time() - t0 - self._start) / self._T, 0.0, 1.0))
+        output.SetAtIndex(0, self._d * s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
+
+
 def _SimulatedPatient(subject: str, elbow_deg: float, work_dir: Path, X_WA: RigidTransform) -> PatientModel:
     from drake_us.atlas.anatomy import ArmModel, GetSubject
 
@@ -196,6 +238,10 @@ def MakeSimulatedPatient(config: ScanPipelineConfig, scenario, work_dir) -> Pati
                                 scenario.patient.X_WA.GetDeterministicValue())
     _EnsureObjNormals(work_dir)
     scenario.patient.model = str(patient.sdf)
+    if config.faults.arm_move_m != 0.0:
+        # A patient who moves needs a joint under the arm (welded otherwise: cheaper).
+        scenario.patient.lift_joint = True
+        scenario.patient.lift_axis_W = list(config.faults.arm_move_direction_W)
     return patient
 
 
@@ -212,7 +258,8 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     from drake_us.imaging.tissue import AnalyticTissue
     from drake_us.perception.camera import DepthNoiseModel
     from drake_us.perception.simulation import StationIntrinsics
-    from drake_us.perception.systems import ArmPerception, CameraSource, SimulatedKeypoints
+    from drake_us.perception.systems import (ArmPerception, CameraSource, PatientMotionMonitor,
+                                             SimulatedKeypoints)
     from drake_us.registration.atlas_source import DefaultAtlasSource
     from drake_us.registration.system import RegistrationSystem
     from drake_us.robot.model import MakeRobotModel
@@ -285,6 +332,22 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     loop = AddControlLoop(builder, scenario, station, source, robot, impedance=c.impedance,
                           safety=c.safety, force_sensor=c.force_sensor, add_gravity=False)
 
+    # The camera keeps watching the arm while the robot is near it.
+    monitor = builder.AddSystem(PatientMotionMonitor(
+        intrinsics, c.look_time_s, (Phase.APPROACH, Phase.DESCEND, Phase.SCAN), c.motion_monitor))
+    builder.Connect(camera.GetOutputPort("depth_image"), monitor.GetInputPort("depth_image"))
+    builder.Connect(perception.GetOutputPort("target"), monitor.GetInputPort("target"))
+    builder.Connect(source.GetOutputPort("phase"), monitor.GetInputPort("phase"))
+    patient_pose = None
+    if scenario.patient.lift_joint:
+        motion = builder.AddSystem(ArmMotionFault(c.faults.arm_move_m, c.faults.arm_move_start_s,
+                                                  c.faults.arm_move_duration_s))
+        builder.Connect(source.GetOutputPort("phase"), motion.GetInputPort("phase"))
+        builder.Connect(motion.get_output_port(), station.GetInputPort("patient.lift_height"))
+        patient_pose = builder.AddSystem(FramePoseFromBodyPoses(
+            plant, plant.GetFrameByName("__model__", plant.GetModelInstanceByName("patient"))))
+        builder.Connect(station.GetOutputPort("body_poses"), patient_pose.get_input_port())
+
     # Imaging: the probe's pose -> B-mode frames at 30 Hz.
     simulator = BModeSimulator(AnalyticTissue(patient.arm), c.ultrasound)
     period = 1.0 / c.ultrasound.image.frame_rate_Hz
@@ -293,6 +356,9 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA, asynchronous=True))
     builder.Connect(probe_pose.get_output_port(), ultrasound.GetInputPort("X_BP"))
     builder.Connect(loop.controller.GetOutputPort("measured_force"), ultrasound.GetInputPort("force_N"))
+    if patient_pose is not None:
+        # The tissue is imaged where the arm is now.
+        builder.Connect(patient_pose.get_output_port(), ultrasound.GetInputPort("X_BA"))
     frames = {name: ultrasound.GetOutputPort(name) for name in
               ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP", "ultrasound.mask")}
     if c.faults.ultrasound_drop_s > 0:
@@ -321,11 +387,13 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     builder.Connect(segmenter.GetOutputPort("visible"), centering.GetInputPort("visible"))
     builder.Connect(source.GetOutputPort("phase"), centering.GetInputPort("phase"))
     builder.Connect(centering.GetOutputPort("lateral_correction"), source.GetInputPort("lateral_correction"))
-    # Stop: a lost artery (the centering's) or a request from outside (Ctrl-C, an operator).
-    stop = builder.AddSystem(Adder(2, 1))
+    # Stop: a lost artery (the centering's), a patient who moved (the monitor's) or a request
+    # from outside (Ctrl-C, an operator).
+    stop = builder.AddSystem(Adder(3, 1))
     stop.set_name("stop_requests")
     builder.Connect(centering.GetOutputPort("stop"), stop.get_input_port(0))
-    builder.ExportInput(stop.get_input_port(1), "stop_request")
+    builder.Connect(monitor.GetOutputPort("moved"), stop.get_input_port(1))
+    builder.ExportInput(stop.get_input_port(2), "stop_request")
     builder.Connect(stop.get_output_port(), source.GetInputPort("stop"))
 
     # The frame folder, as the scan goes: frames, the network's masks, the simulator's masks.
@@ -357,7 +425,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     return ScanPipeline(diagram=diagram, loop=loop, camera=camera, perception=perception,
                         registration=registration, planner=planner, ultrasound=ultrasound,
                         segmenter=segmenter, centering=centering, recorder=recorder,
-                        watchdog=watchdog, drawer=drawer)
+                        watchdog=watchdog, motion_monitor=monitor, drawer=drawer)
 
 
 class _LookTrigger(LeafSystem):

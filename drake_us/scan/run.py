@@ -19,7 +19,8 @@ the scan is done (or stopped), and writes the run folder::
     RUN/replay.html          Meshcat's recording (with ``replay=True``)
 
 ``status`` is ``completed`` or why not (``registration failed: ...``, ``planning refused:
-...``, ``stopped by the operator``, ``artery lost: ...``, ``supervisor: ...``, ``timeout``).
+...``, ``stopped by the operator``, ``artery lost: ...``, ``patient moved: ...``,
+``supervisor: ...``, ``timeout``).
 Where the robot never moved, the report says so (``robot_moved`` false).
 """
 
@@ -210,8 +211,11 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
                 sys.stderr.flush()
             if phase == Phase.DONE:
                 centering_stop = pipe.centering.GetOutputPort("stop").Eval(Sub(pipe.centering))[0]
+                motion = pipe.motion_monitor.Held(Sub(pipe.motion_monitor)).verdict
                 if interrupt.requested:
                     status = "stopped by the operator"
+                elif motion.moved:
+                    status = f"patient moved: {motion.message}"
                 elif centering_stop > 0.5:
                     status = "artery lost: the tracking found no artery in too many frames in a row"
                 else:
@@ -329,6 +333,11 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
         figures["along_track_mean_mm"] = float(pointwise.mean() * 1e3)
         figures["along_track_max_mm"] = float(pointwise.max() * 1e3)
         figures["path_rows_clipped"] = int(len(pipe.registration.path_S) - len(held.kept))
+    if logs.true_force_N.size:
+        # Over the whole run, faults included: what the patient felt at most.
+        figures["true_force_max_N"] = float(np.max(logs.true_force_N))
+    motion = pipe.motion_monitor.Held(pipe.motion_monitor.GetMyContextFromRoot(context)).verdict
+    figures["patient_motion_max_fraction"] = float(motion.max_fraction)
     if np.any(logs.phase == Phase.SCAN):
         metrics = MeasureScan(scenario, logs)
         figures["force_rms_N"] = metrics.force_rms_N

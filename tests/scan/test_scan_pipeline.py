@@ -69,6 +69,10 @@ def test_the_default_scan_completes_and_measures_the_artery(tmp_path):
     assert report["force_rms_N"] <= 0.5
     assert report["visible_fraction"] >= 0.95
     assert report["radius_error_mean_mm"] <= 0.06 and report["radius_error_max_mm"] <= 0.13
+    # The motion monitor watched the still arm all the way, far from its alarm.
+    from drake_us.perception.motion import MotionMonitorConfig
+
+    assert report["patient_motion_max_fraction"] < 0.5 * MotionMonitorConfig().moved_fraction
     for name in ("config.yaml", "camera/color.png", "registration/poses.csv", "ultrasound/frames.csv",
                  "ultrasound/image.json", "ultrasound/X_PI.yaml", "force_log.csv",
                  "reconstruction/report.json", "report.json", "report.html"):
@@ -130,6 +134,34 @@ def test_ctrl_c_mid_scan_lifts_off_stops_and_keeps_the_recording(tmp_path):
 
     folder = LoadFrameFolder(run / "ultrasound", require_masks=True)
     assert len(folder.t_s) > 30
+
+
+@pytest.mark.slow
+def test_an_arm_that_slides_2_cm_mid_scan_stops_the_scan_below_the_force_limit(tmp_path):
+    from drake_us.control.safety import SafetyConfig
+
+    report, run = _Run(tmp_path, arm_move_m=0.02, arm_move_start_s=3.0, arm_move_duration_s=0.5)
+    assert report["status"].startswith("patient moved"), report["status"]
+    log = _ForceLog(run)
+    scan = np.flatnonzero(log["phase"] == "scan")
+    t_moves = log["t"][scan[0]] + 3.0
+    # The camera saw it within a second of the arm starting to move (0.5 s of travel, checks
+    # every 0.25 s, two in a row), and the scan ended there: lift-off along the beam, then done.
+    t_stop = log["t"][scan[-1]]
+    assert t_moves < t_stop < t_moves + 1.0, (t_moves, t_stop)
+    assert "home" not in set(log["phase"])
+    # The patient never felt more than the supervisor's limit (nor even twice the target).
+    assert np.max(log["true_force_N"]) < SafetyConfig().force_limit_N
+    assert report["true_force_max_N"] < 10.0
+    last = log["t"] > log["t"][-1] - 0.3
+    assert np.all(log["true_force_N"][last] < 0.05)
+    # It stopped for the motion, not before it (t_stop > t_moves above): a quarter of the arm
+    # seen at planning was vacated.
+    assert json.loads((run / "report.json").read_text())["patient_motion_max_fraction"] > 0.1
+    from drake_us.imaging.frame_folder import LoadFrameFolder
+
+    folder = LoadFrameFolder(run / "ultrasound", require_masks=True)
+    assert len(folder.t_s) > 30 and folder.t_s[-1] > t_moves
 
 
 def _ArteryOffsets(run):
