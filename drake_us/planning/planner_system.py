@@ -41,6 +41,20 @@ class PlannerState:
         return self
 
 
+def OffsetPoses(poses, *, lateral_m: float = 0.0, lift_m: float = 0.0) -> list:
+    """Each pose X_BP moved ``lateral_m`` along its own x (across the artery) and ``lift_m``
+    back along its beam (-z of P, away from the skin), m; the orientations are kept."""
+    if not lateral_m and not lift_m:
+        return list(poses)
+    from pydrake.math import RigidTransform
+
+    out = []
+    for X in poses:
+        R = X.rotation().matrix()
+        out.append(RigidTransform(X.rotation(), X.translation() + lateral_m * R[:, 0] - lift_m * R[:, 2]))
+    return out
+
+
 class ScanPlanner(LeafSystem):
     """Plans the scan (IK, toppra) once the registration has a converged path.
 
@@ -61,16 +75,19 @@ class ScanPlanner(LeafSystem):
     is held in abstract state: ``plan`` is the ScanPlan (None before, or when planning failed:
     unreachable poses, a path through the table, a force above the limit), ``status`` (1,) a
     PlanStatus value. Planning is tried once per registration result; a refusal keeps the robot
-    where it is, with the reason in the state and the log.
+    where it is, with the reason in the state and the log. ``lift_m`` (a dry run) plans the path
+    that far above the registered one, along each pose's beam.
     """
 
     def __init__(self, scenario, config: ScanConfig, *, force_limit_N: float, ik=None,
                  lateral_offset_m: float = 0.0, poll_period_s: float = 0.01,
-                 max_beam_tilt_rad: float | None = None):
+                 max_beam_tilt_rad: float | None = None, lift_m: float = 0.0):
         super().__init__()
         # A registration error to inject (tests of the centering): every pose moved this far
         # along its own x axis (across the artery, in the image plane), m.
         self._lateral_offset_m = float(lateral_offset_m)
+        # A dry run: every pose moved this far back along its beam (-z, away from the skin), m.
+        self._lift_m = float(lift_m)
         # Beams leaning further from straight down are turned back within their image plane
         # (planning.path.LimitBeamTilt) before planning; None: as registered.
         self._max_tilt = max_beam_tilt_rad
@@ -101,12 +118,7 @@ class ScanPlanner(LeafSystem):
         if path.ndim != 2 or path.shape[0] < 2:
             return EventStatus.DidNothing()
         new = PlannerState(planned_at_s=context.get_time())
-        poses = PosesFromArray(path)
-        if self._lateral_offset_m:
-            from pydrake.math import RigidTransform
-
-            poses = [RigidTransform(X.rotation(), X.translation() + self._lateral_offset_m
-                                    * X.rotation().matrix()[:, 0]) for X in poses]
+        poses = OffsetPoses(PosesFromArray(path), lateral_m=self._lateral_offset_m, lift_m=self._lift_m)
         if self._max_tilt is not None:
             poses, turned = LimitBeamTilt(poses, self._max_tilt)
             if turned:

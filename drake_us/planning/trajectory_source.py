@@ -131,6 +131,11 @@ class ScanTrajectorySource(LeafSystem):
     during approach, descend or scan ends the scan early: the probe lifts off along the beam by
     the hover distance and holds there (``done``); it does not go home through the patient's
     space. In ``wait`` a stop keeps the robot where it is.
+    ``dry_run``: the probe never presses (a plan made above the skin, see ScanPlanner's
+    ``lift_m``): the descend goes the hover distance down to the plan's first pose and the scan
+    follows the path there with no force target (the beam axis held in position); a force of
+    ``contact_force_N`` during either (something touched) lifts off along the beam and holds, as
+    a stop does.
     ``command``: see drake_us.planning.command; each tick's update computes the command of the
     next tick, so between ticks the port holds the command for the coming tick (it is a
     discrete-state group read out by Drake's C++ state output port: reading it at 1 kHz, for
@@ -143,8 +148,10 @@ class ScanTrajectorySource(LeafSystem):
 
     def __init__(self, plan: ScanPlan | None = None, *, period_s: float = 0.001,
                  config: ScanConfig | None = None, q_home=None,
-                 X_WP_home: RigidTransform | None = None, plan_poll_s: float = 0.01):
+                 X_WP_home: RigidTransform | None = None, plan_poll_s: float = 0.01,
+                 dry_run: bool = False):
         super().__init__()
+        self._dry_run = bool(dry_run)
         if plan is None and (config is None or q_home is None or X_WP_home is None):
             raise ValueError("a source without a plan needs config, q_home and X_WP_home")
         self._config = plan.config if plan is not None else config
@@ -282,19 +289,22 @@ class ScanTrajectorySource(LeafSystem):
             # In contact: press at the first path pose until the force has settled at the target.
             self._Segment(out, T, "scan", 0.0, phase, c.target_force_N)
         elif phase == Phase.DESCEND:
-            d = min(c.descend_speed_m_s * tau, c.max_descend_m)
-            v = c.descend_speed_m_s if d < c.max_descend_m else 0.0
+            reach = self._DescendReach()
+            d = min(c.descend_speed_m_s * tau, reach)
+            v = c.descend_speed_m_s if d < reach else 0.0
             self._Line(out, T.R_hover, T.p_hover, T.R_hover[:, 2], d, v, plan.q_hover, phase)
         elif phase == Phase.SCAN:
+            # A dry run follows the path in the air: no force target, the beam axis in position.
+            force = 0.0 if self._dry_run else c.target_force_N
             if x[_PAUSED] > 0.5:
                 # Held in place: the path's own velocity is not commanded (the lateral blend's
                 # is, through the offset).
-                self._Segment(out, T, "scan", tau, phase, c.target_force_N)
+                self._Segment(out, T, "scan", tau, phase, force)
                 out[cmd.V_WPD] = 0.0
                 table = T.tables["scan"]
                 _ApplyLateralOffset(out, table.R[table.Index(tau)], x)
             else:
-                self._Segment(out, T, "scan", tau, phase, c.target_force_N, x)
+                self._Segment(out, T, "scan", tau, phase, force, x)
         elif phase == Phase.LIFTOFF:
             s, ds = _MinJerk(tau / c.liftoff_duration_s)
             if x[_ABORTED] > 0.5:
@@ -312,6 +322,12 @@ class ScanTrajectorySource(LeafSystem):
         else:
             name = "home_from_hover" if x[_ABORTED] > 0.5 else "home"
             self._Segment(out, T, name, T.tables[name].duration, Phase.DONE, 0.0)
+
+    def _DescendReach(self) -> float:
+        """How far the descend may go along the beam from the hover pose, m: to the plan's first
+        pose in a dry run, else until contact or max_descend_m."""
+        c = self._config
+        return c.hover_distance_m if self._dry_run else c.max_descend_m
 
     def _CalcPhase(self, context, output):
         output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_PHASE])
@@ -352,6 +368,19 @@ class ScanTrajectorySource(LeafSystem):
                 x[_STOP_TAU] = tau if phase == Phase.SCAN else 0.0
         elif phase == Phase.APPROACH and tau >= T.plan.approach.duration:
             new_phase = Phase.DESCEND
+        elif self._dry_run and phase == Phase.DESCEND:
+            force = self._FilteredForce(context, x, T.R_hover)
+            depth = min(c.descend_speed_m_s * tau, c.max_descend_m, self._DescendReach())
+            x[_DEPTH] = depth
+            if force >= c.contact_force_N:
+                # Back up to the hover pose and go home, as a descend that found nothing does.
+                new_phase, x[_ABORTED] = Phase.LIFTOFF, 1.0
+                _log.warning("t=%.3f s: dry run: %.1f N on the probe after %.1f mm of descend; "
+                             "lifting off", t, force, depth * 1e3)
+            elif depth >= self._DescendReach():
+                new_phase = Phase.SCAN
+                _log.info("t=%.3f s: dry run: at the first pose of the lifted path; following it "
+                          "without contact", t)
         elif phase == Phase.DESCEND and x[_CONTACT_T] >= 0.0:
             force = self._FilteredForce(context, x, T.R_hover)
             if abs(force - c.target_force_N) > c.settle_band_N:
@@ -378,6 +407,10 @@ class ScanTrajectorySource(LeafSystem):
                 _log.warning("t=%.3f s: no contact after %.0f mm of descend; lifting off", t,
                              depth * 1e3)
             x[_DEPTH] = depth
+        elif (self._dry_run and phase == Phase.SCAN and self._FilteredForce(
+                context, x, T.tables["scan"].R[T.tables["scan"].Index(tau)]) >= c.contact_force_N):
+            _log.warning("t=%.3f s: dry run: %.1f N on the probe; lifting off", t, x[_FORCE_F])
+            new_phase, x[_STOPPED], x[_STOP_TAU] = Phase.LIFTOFF, 1.0, tau
         elif phase == Phase.SCAN:
             paused = self._Flag(self._pause_port, context)
             if paused != (x[_PAUSED] > 0.5):

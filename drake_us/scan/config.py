@@ -19,7 +19,7 @@ from pathlib import Path
 from drake_us.control.force_sensor import ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig
 from drake_us.control.safety import SafetyConfig
-from drake_us.imaging.config import UltrasoundConfig
+from drake_us.imaging.config import FrameGrabberConfig, UltrasoundConfig
 from drake_us.planning.scan_plan import ScanConfig
 from drake_us.registration.config import RegistrationConfig
 from drake_us.segmentation.config import CenteringConfig
@@ -59,6 +59,24 @@ class FaultConfig:
 
 
 @dataclasses.dataclass
+class HardwareConfig:
+    """The real station (``drake-us scan --hardware``); unused in simulation."""
+
+    # The scanner's video output through an OpenCV frame grabber: where the B-mode image sits in
+    # the video, the size it is resized to and the frame rate (--ultrasound-device /
+    # --ultrasound-video override its device). Pixel spacing follows from the ultrasound
+    # section: the probe's array spans the columns, image.depth_m the rows.
+    frame_grabber: FrameGrabberConfig = dataclasses.field(default_factory=FrameGrabberConfig)
+    # --dry-run: the registered path is planned this far above the skin along each pose's beam,
+    # and followed without contact, m (more than the registration's error, so the probe never
+    # touches).
+    dry_run_lift_m: float = 0.03
+    # How long the runner waits for the robot's first IIWA_STATUS and the camera's first frame
+    # before anything runs, s of wall-clock time.
+    wait_for_devices_s: float = 10.0
+
+
+@dataclasses.dataclass
 class ScanPipelineConfig:
     """One autonomous scan: the patient, and every stage's settings."""
 
@@ -93,6 +111,7 @@ class ScanPipelineConfig:
     ultrasound: UltrasoundConfig = dataclasses.field(default_factory=UltrasoundConfig)
     centering: CenteringConfig = dataclasses.field(default_factory=_PipelineCentering)
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
 
 
 def LoadScanPipelineConfig(path: "str | Path | None" = None) -> ScanPipelineConfig:

@@ -1,6 +1,7 @@
 """The autonomous scan as one Diagram: camera to torque, with the ultrasound loop closed.
 
-``MakeScanPipeline(scenario, config, patient)`` wires, inside one simulation::
+``MakeScanPipeline(scenario, config, patient)`` wires, inside one simulation (or, for the
+``Hardware*`` scenarios, one real-time Diagram over LCM: see ``drake_us.scan.hardware``)::
 
     station.camera.* -> CameraSource -> ArmPerception (+ keypoints) -> RegistrationSystem
         -> ScanPlanner -> ScanTrajectorySource -> HybridImpedanceController -> SafetySupervisor
@@ -8,6 +9,10 @@
     station.body_poses -> probe pose -> SimulatedUltrasoundSource -> ArterySegmenter
         -> CenteringSystem -> ScanTrajectorySource.lateral_correction (and .stop)
     ultrasound frames + predicted masks (+ the simulator's masks) -> FrameFolderRecorder
+
+On hardware the keypoints come from the depth frame (``DepthKeypoints``), the probe pose from
+forward kinematics of ``iiwa.position_measured`` and the frames from the OpenCV frame grabber;
+there is no truth (no ``PatientModel``, no true masks).
 
 The phases run in simulated time: look (the camera frame at ``look_time_s``), register and plan
 (in unrestricted updates, zero simulated time: the robot holds its home pose, phase ``wait``),
@@ -199,20 +204,27 @@ def MakeSimulatedPatient(config: ScanPipelineConfig, scenario, work_dir) -> Pati
     return patient
 
 
-def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel, *,
-                     ultrasound_dir: "str | Path", meshcat=None, atlas_source=None) -> ScanPipeline:
-    """Builds the whole scan for the simulated ``scenario`` (its patient model already set, see
-    ``MakeSimulatedPatient``); the frame folder is written to ``ultrasound_dir`` as the scan
-    goes. ``atlas_source``: ``(ArmCloud, path (K, 3))`` of the registration (default: the
-    registration's default atlas source)."""
-    from drake_us.imaging.bmode import BModeSimulator
+def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel | None, *,
+                     ultrasound_dir: "str | Path", meshcat=None, atlas_source=None, lcm=None,
+                     dry_run: bool = False) -> ScanPipeline:
+    """Builds the whole scan for ``scenario``; the frame folder is written to ``ultrasound_dir``
+    as the scan goes. ``atlas_source``: ``(ArmCloud, path (K, 3))`` of the registration
+    (default: the registration's default atlas source).
+
+    Simulated scenarios need the ``patient`` (its model already set in the scenario, see
+    ``MakeSimulatedPatient``). Hardware scenarios (``scenario.hardware``) take None: the station
+    talks LCM (``lcm``: the instance to use instead of the scenario's buses, e.g.
+    ``DrakeLcm("memq://")``), the joints come from the depth frame, the probe pose from forward
+    kinematics of the measured joints and the frames from ``config.hardware.frame_grabber``.
+    ``dry_run``: the path is planned ``config.hardware.dry_run_lift_m`` above the registered one
+    and followed without contact (ScanTrajectorySource's ``dry_run``); the centering's corrections
+    and its artery-lost stop are left out (nothing is imaged in the air).
+    """
     from drake_us.imaging.frame_folder import ImageGeometry
-    from drake_us.imaging.systems import (FrameFolderRecorder, FramePoseFromBodyPoses,
-                                          SimulatedUltrasoundSource)
-    from drake_us.imaging.tissue import AnalyticTissue
+    from drake_us.imaging.systems import FrameFolderRecorder
     from drake_us.perception.camera import DepthNoiseModel
     from drake_us.perception.simulation import StationIntrinsics
-    from drake_us.perception.systems import ArmPerception, CameraSource, SimulatedKeypoints
+    from drake_us.perception.systems import ArmPerception, CameraSource
     from drake_us.registration.atlas_source import DefaultAtlasSource
     from drake_us.registration.system import RegistrationSystem
     from drake_us.robot.model import MakeRobotModel
@@ -221,18 +233,20 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     from drake_us.segmentation.systems import ArterySegmenter, CenteringSystem
     from drake_us.station import MakeScanStation
 
-    if scenario.hardware:
-        raise DrakeUsError("MakeScanPipeline builds the simulated scan; the hardware scenarios "
-                           "are not wired to it yet")
+    hardware = bool(scenario.hardware)
+    if hardware and patient is not None:
+        raise DrakeUsError("a hardware scan has no simulated patient (pass patient=None)")
+    if not hardware and patient is None:
+        raise DrakeUsError("the simulated scan needs its patient (MakeSimulatedPatient)")
     c = config
     builder = DiagramBuilder()
-    station = builder.AddSystem(MakeScanStation(scenario, meshcat, camera=True))
-    plant = station.GetSubsystemByName("plant")
+    station = builder.AddSystem(MakeScanStation(scenario, meshcat, camera=True, lcm=lcm))
+    robot = MakeRobotModel(scenario)
 
     # Perception: one camera frame, keypoints, the arm's surface per segment.
     intrinsics = StationIntrinsics(scenario)
-    camera = builder.AddSystem(CameraSource(intrinsics, noise=DepthNoiseModel() if c.camera_noise else None,
-                                            seed=c.seed))
+    noise = DepthNoiseModel() if c.camera_noise and not hardware else None
+    camera = builder.AddSystem(CameraSource(intrinsics, noise=noise, seed=c.seed))
     camera.set_name("camera_source")
     builder.Connect(station.GetOutputPort("camera.rgb_image"), camera.GetInputPort("rgb_image"))
     builder.Connect(station.GetOutputPort("camera.X_BC"), camera.GetInputPort("X_BC"))
@@ -246,11 +260,10 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
         builder.Connect(blank.get_output_port(), camera.GetInputPort("depth_image"))
     else:
         builder.Connect(station.GetOutputPort("camera.depth_image"), camera.GetInputPort("depth_image"))
-    keypoints = builder.AddSystem(SimulatedKeypoints(patient.p_BJ, intrinsics, seed=c.seed))
-    builder.Connect(camera.GetOutputPort("X_BC"), keypoints.GetInputPort("X_BC"))
+    keypoints = _AddKeypoints(builder, camera, intrinsics, c, patient)
     perception = builder.AddSystem(ArmPerception(intrinsics))
     builder.Connect(camera.GetOutputPort("depth_image"), perception.GetInputPort("depth_image"))
-    builder.Connect(keypoints.GetOutputPort("joints"), perception.GetInputPort("joints"))
+    builder.Connect(keypoints, perception.GetInputPort("joints"))
     builder.Connect(camera.GetOutputPort("X_BC"), perception.GetInputPort("X_BC"))
 
     # Registration: once, when the look time comes.
@@ -264,40 +277,42 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
         builder.Connect(perception.GetOutputPort("target_normals"),
                         registration.GetInputPort("target_normals"))
     builder.Connect(perception.GetOutputPort("target_joints"), registration.GetInputPort("target_joints"))
-    look = builder.AddSystem(_LookTrigger(c.look_time_s))
-    builder.Connect(look.get_output_port(), registration.GetInputPort("request"))
+    builder.Connect(_AddLookTrigger(builder, camera, intrinsics, c.look_time_s, hardware),
+                    registration.GetInputPort("request"))
 
     # Planning, then the trajectory source that waits for the plan.
     c.impedance.target_force_N = c.scan.target_force_N
+    lift_m = c.hardware.dry_run_lift_m if dry_run else 0.0
+    if dry_run and not (np.isfinite(lift_m) and lift_m > 0):
+        raise DrakeUsError(f"hardware.dry_run_lift_m must be a positive distance, got {lift_m}")
     planner = builder.AddSystem(ScanPlanner(scenario, c.scan, force_limit_N=c.safety.force_limit_N,
                                             lateral_offset_m=c.faults.path_lateral_offset_m,
-                                            max_beam_tilt_rad=np.radians(c.max_beam_tilt_deg)))
+                                            max_beam_tilt_rad=np.radians(c.max_beam_tilt_deg),
+                                            lift_m=lift_m))
     builder.Connect(registration.GetOutputPort("probe_path_array"), planner.GetInputPort("probe_path_array"))
     builder.Connect(registration.GetOutputPort("converged"), planner.GetInputPort("converged"))
-    robot = MakeRobotModel(scenario)
     q_home = np.asarray(scenario.home_position_rad, float)
     ctx = robot.plant.CreateDefaultContext()
     robot.plant.SetPositions(ctx, q_home)
     X_WP_home = robot.plant.CalcRelativeTransform(ctx, robot.plant.world_frame(), robot.tip_frame)
     source = builder.AddSystem(ScanTrajectorySource(None, period_s=c.impedance.period_s, config=c.scan,
-                                                    q_home=q_home, X_WP_home=X_WP_home))
+                                                    q_home=q_home, X_WP_home=X_WP_home,
+                                                    dry_run=dry_run))
     builder.Connect(planner.GetOutputPort("plan"), source.GetInputPort("plan"))
     loop = AddControlLoop(builder, scenario, station, source, robot, impedance=c.impedance,
                           safety=c.safety, force_sensor=c.force_sensor, add_gravity=False)
 
     # Imaging: the probe's pose -> B-mode frames at 30 Hz.
-    simulator = BModeSimulator(AnalyticTissue(patient.arm), c.ultrasound)
-    period = 1.0 / c.ultrasound.image.frame_rate_Hz
-    probe_pose = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
-    builder.Connect(station.GetOutputPort("body_poses"), probe_pose.get_input_port())
-    ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA, asynchronous=True))
-    builder.Connect(probe_pose.get_output_port(), ultrasound.GetInputPort("X_BP"))
-    builder.Connect(loop.controller.GetOutputPort("measured_force"), ultrasound.GetInputPort("force_N"))
+    probe_pose, ultrasound, image = _AddUltrasound(builder, scenario, station, robot, c, patient)
+    builder.Connect(probe_pose, ultrasound.GetInputPort("X_BP"))
+    if ultrasound.HasInputPort("force_N"):
+        builder.Connect(loop.controller.GetOutputPort("measured_force"), ultrasound.GetInputPort("force_N"))
+    period = image.period_s
     frames = {name: ultrasound.GetOutputPort(name) for name in
               ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP", "ultrasound.mask")}
     if c.faults.ultrasound_drop_s > 0:
         dropout = builder.AddSystem(UltrasoundDropout(c.faults.ultrasound_drop_start_s, c.faults.ultrasound_drop_s,
-                                                      period, simulator.W, simulator.H))
+                                                      period, image.width_px, image.height_px))
         for name, port in frames.items():
             builder.Connect(port, dropout.GetInputPort(name))
         builder.Connect(source.GetOutputPort("phase"), dropout.GetInputPort("phase"))
@@ -314,37 +329,40 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
                                                   asynchronous=True))
     builder.Connect(frames["ultrasound.image"], segmenter.GetInputPort("ultrasound.image"))
     builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
-    centering = builder.AddSystem(CenteringSystem(c.centering, simulator.X_PI, simulator.W, simulator.sx,
+    centering = builder.AddSystem(CenteringSystem(c.centering, image.X_PI, image.width_px, image.sx,
                                                   period_s=period, blending=c.scan.blending,
                                                   blend_period_s=c.impedance.period_s))
     builder.Connect(segmenter.GetOutputPort("centroid"), centering.GetInputPort("centroid"))
     builder.Connect(segmenter.GetOutputPort("visible"), centering.GetInputPort("visible"))
     builder.Connect(source.GetOutputPort("phase"), centering.GetInputPort("phase"))
-    builder.Connect(centering.GetOutputPort("lateral_correction"), source.GetInputPort("lateral_correction"))
     # Stop: a lost artery (the centering's) or a request from outside (Ctrl-C, an operator).
-    stop = builder.AddSystem(Adder(2, 1))
+    # A dry run images air: the centering runs and is recorded but steers nothing.
+    stop = builder.AddSystem(Adder(1 if dry_run else 2, 1))
     stop.set_name("stop_requests")
-    builder.Connect(centering.GetOutputPort("stop"), stop.get_input_port(0))
-    builder.ExportInput(stop.get_input_port(1), "stop_request")
+    if not dry_run:
+        builder.Connect(centering.GetOutputPort("lateral_correction"), source.GetInputPort("lateral_correction"))
+        builder.Connect(centering.GetOutputPort("stop"), stop.get_input_port(1))
+    builder.ExportInput(stop.get_input_port(0), "stop_request")
     builder.Connect(stop.get_output_port(), source.GetInputPort("stop"))
 
-    # The frame folder, as the scan goes: frames, the network's masks, the simulator's masks.
-    geometry = ImageGeometry(width_px=simulator.W, height_px=simulator.H,
-                             pixel_spacing_m=[simulator.sx, simulator.sy])
-    recorder = builder.AddSystem(FrameFolderRecorder(ultrasound_dir, geometry, simulator.X_PI, period_s=period,
+    # The frame folder, as the scan goes: frames, the network's masks (and the simulator's).
+    geometry = ImageGeometry(width_px=image.width_px, height_px=image.height_px,
+                             pixel_spacing_m=[image.sx, image.sy])
+    recorder = builder.AddSystem(FrameFolderRecorder(ultrasound_dir, geometry, image.X_PI, period_s=period,
                                                      offset_s=2 * period / 3, mask_is_array=True))
     for name in ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP"):
         builder.Connect(frames[name], recorder.GetInputPort(name))
     builder.Connect(segmenter.GetOutputPort("mask"), recorder.GetInputPort("ultrasound.mask"))
-    builder.Connect(frames["ultrasound.mask"], recorder.GetInputPort("ultrasound.mask_truth"))
+    if not hardware:
+        builder.Connect(frames["ultrasound.mask"], recorder.GetInputPort("ultrasound.mask_truth"))
     builder.Connect(segmenter.GetOutputPort("mask_timestamp"), recorder.GetInputPort("ultrasound.mask_timestamp"))
 
     drawer = None
     if meshcat is not None:
-        drawer = builder.AddSystem(ScanSceneDrawer(meshcat, simulator.X_PI, (simulator.sx, simulator.sy)))
+        drawer = builder.AddSystem(ScanSceneDrawer(meshcat, image.X_PI, (image.sx, image.sy)))
         builder.Connect(perception.GetOutputPort("target_cloud"), drawer.GetInputPort("target_cloud"))
         builder.Connect(planner.GetOutputPort("plan"), drawer.GetInputPort("plan"))
-        builder.Connect(probe_pose.get_output_port(), drawer.GetInputPort("X_WP"))
+        builder.Connect(probe_pose, drawer.GetInputPort("X_WP"))
         for name in ("ultrasound.image", "ultrasound.X_BP", "ultrasound.timestamp"):
             builder.Connect(frames[name], drawer.GetInputPort(name))
         builder.Connect(segmenter.GetOutputPort("centroid"), drawer.GetInputPort("centroid"))
@@ -358,6 +376,64 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
                         registration=registration, planner=planner, ultrasound=ultrasound,
                         segmenter=segmenter, centering=centering, recorder=recorder,
                         watchdog=watchdog, drawer=drawer)
+
+
+def _AddKeypoints(builder: DiagramBuilder, camera, intrinsics, config: ScanPipelineConfig,
+                  patient: PatientModel | None):
+    """The ``joints`` port for the arm extraction: in simulation the sensor model over the
+    patient's true joints, on hardware the joints found in the depth frame."""
+    if patient is None:
+        from drake_us.scan.hardware import DepthKeypoints
+
+        keypoints = builder.AddSystem(DepthKeypoints(intrinsics))
+        builder.Connect(camera.GetOutputPort("depth_image"), keypoints.GetInputPort("depth_image"))
+    else:
+        from drake_us.perception.systems import SimulatedKeypoints
+
+        keypoints = builder.AddSystem(SimulatedKeypoints(patient.p_BJ, intrinsics, seed=config.seed))
+        builder.Connect(camera.GetOutputPort("X_BC"), keypoints.GetInputPort("X_BC"))
+    return keypoints.GetOutputPort("joints")
+
+
+def _AddLookTrigger(builder: DiagramBuilder, camera, intrinsics, look_time_s: float, hardware: bool):
+    """The registration's ``request``: at the look time; on hardware not before the camera's
+    first frame has come over LCM."""
+    if not hardware:
+        return builder.AddSystem(_LookTrigger(look_time_s)).get_output_port()
+    from drake_us.scan.hardware import CameraFrameLookTrigger
+
+    look = builder.AddSystem(CameraFrameLookTrigger(look_time_s, intrinsics))
+    builder.Connect(camera.GetOutputPort("depth_image"), look.get_input_port())
+    return look.get_output_port()
+
+
+def _AddUltrasound(builder: DiagramBuilder, scenario, station, robot, config: ScanPipelineConfig,
+                   patient: PatientModel | None):
+    """(the probe pose port X_BP, the frame source, its image geometry): in simulation the
+    B-mode simulator at the plant's probe pose; on hardware the frame grabber, stamped with the
+    forward kinematics of the measured joints. The source's ``X_BP`` input is left to connect."""
+    from drake_us.scan.hardware import (HardwareImageGeometry, ProbePoseFromPositions,
+                                        SimulatedImageGeometry)
+
+    if patient is None:
+        from drake_us.imaging.systems import FrameGrabberSource
+
+        grabber = config.hardware.frame_grabber
+        probe_pose = builder.AddSystem(ProbePoseFromPositions(robot))
+        builder.Connect(station.GetOutputPort("iiwa.position_measured"), probe_pose.get_input_port())
+        ultrasound = builder.AddSystem(FrameGrabberSource(grabber))
+        return (probe_pose.get_output_port(), ultrasound,
+                HardwareImageGeometry(scenario, config.ultrasound, grabber))
+    from drake_us.imaging.bmode import BModeSimulator
+    from drake_us.imaging.systems import FramePoseFromBodyPoses, SimulatedUltrasoundSource
+    from drake_us.imaging.tissue import AnalyticTissue
+
+    simulator = BModeSimulator(AnalyticTissue(patient.arm), config.ultrasound)
+    plant = station.GetSubsystemByName("plant")
+    probe_pose = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
+    builder.Connect(station.GetOutputPort("body_poses"), probe_pose.get_input_port())
+    ultrasound = builder.AddSystem(SimulatedUltrasoundSource(simulator, patient.X_BA, asynchronous=True))
+    return probe_pose.get_output_port(), ultrasound, SimulatedImageGeometry(simulator)
 
 
 class _LookTrigger(LeafSystem):
