@@ -119,8 +119,6 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     from drake_us.atlas.anatomy import SUBJECT_IDS
     from drake_us.control.force_sensor import SeedForceSensorNoise
     from drake_us.paths import DEFAULT_SCENARIO_FILE
-    from drake_us.planning.command import PHASE_NAMES, Phase
-    from drake_us.planning.planner_system import PlanStatus
     from drake_us.scan.pipeline import MakeScanPipeline, MakeSimulatedPatient
     from drake_us.scenario import LoadScenario
 
@@ -149,17 +147,43 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     context = simulator.get_mutable_context()
     if pipe.loop.force_noise is not None:
         SeedForceSensorNoise(pipe.loop.force_noise, context, config.seed + config.force_sensor.seed)
-    stop_port = pipe.diagram.GetInputPort("stop_request")
-    stop_port.FixValue(context, [0.0])
+    pipe.diagram.GetInputPort("stop_request").FixValue(context, [0.0])
     pipe.diagram.GetInputPort("estop").FixValue(context, [0.0])
     simulator.Initialize()
+    report = {"volunteer": volunteer, "elbow_deg": float(elbow_deg), "status": "running"}
+    status, clock, wall = RunScanLoop(simulator, pipe, config, out, f"{volunteer} {elbow_deg:g} deg",
+                                      progress=progress)
+    pipe.recorder.Close()
+    report["status"] = status
+    report.update(_Figures(config, scenario, patient, pipe, context, out, wall, clock))
+    if recording is not None:
+        _StopReplay(meshcat, pipe, context.get_time(), out / "replay.html")
+    elif pipe.drawer is not None:
+        pipe.drawer.Finish(context.get_time())
+    _WriteReport(out, report)
+    return report
+
+
+def RunScanLoop(simulator, pipe, config: ScanPipelineConfig, out: Path, label: str, *,
+                progress: bool = True) -> tuple:
+    """Advances the initialized scan ``pipe`` (simulated, or on hardware in real time) until the
+    scan is done, stopped, refused or out of time, and saves the camera frame the registration
+    was given to ``out/camera``. Ctrl-C asks the scan to lift off and stop. Returns ``(status,
+    clock, wall_s)``: the status line, the (N, 3) rows ``t, wall s, phase`` of each step, and the
+    wall-clock seconds it took."""
+    from drake_us.planning.command import PHASE_NAMES, Phase
+    from drake_us.planning.planner_system import PlanStatus
+
+    context = simulator.get_mutable_context()
 
     def Sub(system):
         return system.GetMyContextFromRoot(context)
 
+    stop_port = pipe.diagram.GetInputPort("stop_request")
     phase_port = pipe.loop.source.GetOutputPort("phase")
     status_port = pipe.loop.supervisor.GetOutputPort("status")
-    report = {"volunteer": volunteer, "elbow_deg": float(elbow_deg), "status": "running"}
+    # A dry run leaves the centering's stop out (see MakeScanPipeline).
+    centering_steers = pipe.diagram.GetSubsystemByName("stop_requests").num_input_ports() > 1
     status, clock, camera_saved = None, [], False
     start = time.perf_counter()
     step = 0.25
@@ -174,11 +198,12 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
             t = context.get_time()
             phase = int(phase_port.Eval(Sub(pipe.loop.source))[0])
             clock.append((t, time.perf_counter() - start, phase))
-            if not camera_saved and t >= config.look_time_s:
-                _SaveCamera(pipe, Sub(pipe.camera), out / "camera")
-                camera_saved = True
             registration = pipe.registration.Held(Sub(pipe.registration))
             planner = pipe.planner.Held(Sub(pipe.planner))
+            # Once the registration has its frame (on hardware the look waits for the camera).
+            if not camera_saved and registration.request > 0:
+                _SaveCamera(pipe, Sub(pipe.camera), out / "camera")
+                camera_saved = True
             if phase == Phase.WAIT:
                 if registration.request > 0 and not registration.converged:
                     status = f"registration failed: {registration.message}"
@@ -205,30 +230,21 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
                 stop_port.FixValue(context, [1.0])
             if progress:
                 pct = 0.0 if expected is None else min(100.0, 100.0 * t / expected)
-                sys.stderr.write(f"\rscan {volunteer} {elbow_deg:g} deg: {PHASE_NAMES[phase]:<8} "
+                sys.stderr.write(f"\rscan {label}: {PHASE_NAMES[phase]:<8} "
                                  f"{pct:5.1f} %  (t = {t:6.2f} s)")
                 sys.stderr.flush()
             if phase == Phase.DONE:
                 centering_stop = pipe.centering.GetOutputPort("stop").Eval(Sub(pipe.centering))[0]
                 if interrupt.requested:
                     status = "stopped by the operator"
-                elif centering_stop > 0.5:
+                elif centering_stop > 0.5 and centering_steers:
                     status = "artery lost: the tracking found no artery in too many frames in a row"
                 else:
                     status = "completed"
                 break
     if progress:
         sys.stderr.write("\n")
-    wall = time.perf_counter() - start
-    pipe.recorder.Close()
-    report["status"] = status
-    report.update(_Figures(config, scenario, patient, pipe, context, out, wall, np.array(clock)))
-    if recording is not None:
-        _StopReplay(meshcat, pipe, context.get_time(), out / "replay.html")
-    elif pipe.drawer is not None:
-        pipe.drawer.Finish(context.get_time())
-    _WriteReport(out, report)
-    return report
+    return status, np.array(clock), time.perf_counter() - start
 
 
 def _OneThreadPerWorker() -> None:
@@ -285,31 +301,13 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     from drake_us.planning.command import Phase
     from drake_us.registration.atlas_source import SkinTrajectory
     from drake_us.registration.evaluation import CrossTrack
-    from drake_us.scan.simulate import CollectLogs, MeasureScan, WriteForceLog
+    from drake_us.scan.simulate import MeasureScan
 
-    figures = {k: float("nan") for k in REPORT_KEYS if k != "status"}
-    sim_s = context.get_time()
-    figures["sim_s"] = float(sim_s)
-    figures["wall_s"] = float(wall_s)
-    figures["realtime_factor"] = float(sim_s / wall_s) if wall_s > 0 else float("nan")
-    logs = CollectLogs(pipe.loop, context, wall_s)
-    logs.clock = clock
-    WriteForceLog(logs, out / "force_log.csv")
-    q = logs.state[:7]
-    figures["robot_moved"] = bool(np.max(np.abs(q - q[:, :1])) > 1e-3) if q.size else False
-    if clock.size:
-        figures["scan_realtime_factor"] = logs.PhaseRealtimeFactor(Phase.SCAN)
+    figures, logs = TruthFreeFigures(scenario, pipe, context, out, wall_s, clock)
     # Registration against the volunteer's own skin trajectory.
     held = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
-    figures["registration_message"] = held.message
-    planner = pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context))
-    figures["poses_turned_to_max_tilt"] = int(planner.turned_poses)
-    if planner.plan is not None:
-        figures["planned_scan_s"] = float(planner.plan.scan.duration)
     if held.converged and len(held.poses):
         reg = out / "registration"
-        reg.mkdir(exist_ok=True)
-        np.savetxt(reg / "poses.csv", held.poses, delimiter=",", header="x,y,z,qw,qx,qy,qz", comments="")
         X = patient.X_BA
         truth_B = SkinTrajectory(patient.arm) @ X.rotation().matrix().T + X.translation()
         np.savetxt(reg / "truth.csv", truth_B, delimiter=",", header="x,y,z", comments="")
@@ -328,15 +326,52 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
         figures["cross_track_max_mm"] = float(cross.max() * 1e3)
         figures["along_track_mean_mm"] = float(pointwise.mean() * 1e3)
         figures["along_track_max_mm"] = float(pointwise.max() * 1e3)
+    if np.any(logs.phase == Phase.SCAN):
+        metrics = MeasureScan(scenario, logs)
+        figures["true_force_rms_N"] = metrics.true_force_rms_N
+        figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
+    figures.update(_Reconstruction(config, patient, logs, out))
+    return figures
+
+
+def TruthFreeFigures(scenario, pipe, context, out: Path, wall_s: float, clock) -> tuple:
+    """The figures a scan gives without any truth (on hardware as in simulation): timing,
+    whether the robot moved, the registration's message and poses (``out/registration/
+    poses.csv``), the force error against the target as the controller saw the force, the
+    scan frames with the artery found; writes ``out/force_log.csv``. Returns ``(figures,
+    logs)``, the figures that need a truth NaN."""
+    from drake_us.planning.command import Phase
+    from drake_us.scan.simulate import CollectLogs, MeasureScan, WriteForceLog
+
+    figures = {k: float("nan") for k in REPORT_KEYS if k != "status"}
+    sim_s = context.get_time()
+    figures["sim_s"] = float(sim_s)
+    figures["wall_s"] = float(wall_s)
+    figures["realtime_factor"] = float(sim_s / wall_s) if wall_s > 0 else float("nan")
+    logs = CollectLogs(pipe.loop, context, wall_s)
+    logs.clock = clock
+    WriteForceLog(logs, out / "force_log.csv")
+    q = logs.state[:7]
+    figures["robot_moved"] = bool(np.max(np.abs(q - q[:, :1])) > 1e-3) if q.size else False
+    if clock.size:
+        figures["scan_realtime_factor"] = logs.PhaseRealtimeFactor(Phase.SCAN)
+    held = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
+    figures["registration_message"] = held.message
+    planner = pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context))
+    figures["poses_turned_to_max_tilt"] = int(planner.turned_poses)
+    if planner.plan is not None:
+        figures["planned_scan_s"] = float(planner.plan.scan.duration)
+    if held.converged and len(held.poses):
+        reg = out / "registration"
+        reg.mkdir(exist_ok=True)
+        np.savetxt(reg / "poses.csv", held.poses, delimiter=",", header="x,y,z,qw,qx,qy,qz", comments="")
         figures["path_rows_clipped"] = int(len(pipe.registration.path_S) - len(held.kept))
     if np.any(logs.phase == Phase.SCAN):
         metrics = MeasureScan(scenario, logs)
         figures["force_rms_N"] = metrics.force_rms_N
         figures["force_max_err_N"] = metrics.force_max_err_N
-        figures["true_force_rms_N"] = metrics.true_force_rms_N
-        figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
-    figures.update(_Imaging(config, patient, logs, out))
-    return figures
+    figures.update(_VisibleFraction(out, logs))
+    return figures, logs
 
 
 def _ScanFrames(folder, logs) -> np.ndarray:
@@ -360,24 +395,26 @@ def _MeasuredStretch(folder, patient) -> np.ndarray:
     return (s >= MEASURED_START_M) & (s <= MEASURED_START_M + MEASURED_LENGTH_M) & (d < 0.02)
 
 
-def _Imaging(config, patient, logs, out: Path) -> dict:
-    """Visible fraction and the reconstruction against the volunteer's "MRI"."""
+def _ScanFolder(out: Path, logs) -> tuple:
+    """(the recorded frame folder, (N,) bool its scan-phase frames), or (None, why not)."""
     from drake_us.imaging.frame_folder import LoadFrameFolder
-    from drake_us.reconstruction.config import ReconstructionConfig
-    from drake_us.reconstruction.reconstruct import RunReconstruction
 
-    figures = {}
     us = out / "ultrasound"
     if not (us / "frames.csv").is_file():
-        return figures
+        return None, ""
     try:
         folder = LoadFrameFolder(us, require_masks=True)
     except DrakeUsError as e:
-        figures["imaging_message"] = str(e)
-        return figures
-    scan = _ScanFrames(folder, logs)
-    figures["frames"] = int(len(folder.t_s))
-    figures["scan_frames"] = int(scan.sum())
+        return None, str(e)
+    return folder, _ScanFrames(folder, logs)
+
+
+def _VisibleFraction(out: Path, logs) -> dict:
+    """Frame counts and the fraction of scan frames whose predicted mask holds the artery."""
+    folder, scan = _ScanFolder(out, logs)
+    if folder is None:
+        return {"imaging_message": scan} if scan else {}
+    figures = {"frames": int(len(folder.t_s)), "scan_frames": int(scan.sum())}
     if not scan.any():
         return figures
     import cv2
@@ -385,6 +422,19 @@ def _Imaging(config, patient, logs, out: Path) -> dict:
     found = np.array([cv2.imread(str(folder.mask_paths[i]), cv2.IMREAD_GRAYSCALE).any()
                       for i in np.flatnonzero(scan)])
     figures["visible_fraction"] = float(found.mean())
+    return figures
+
+
+def _Reconstruction(config, patient, logs, out: Path) -> dict:
+    """The reconstruction over the measured stretch against the volunteer's "MRI"."""
+    from drake_us.reconstruction.config import ReconstructionConfig
+    from drake_us.reconstruction.reconstruct import RunReconstruction
+
+    figures = {}
+    folder, scan = _ScanFolder(out, logs)
+    if folder is None or not scan.any():
+        return figures
+    us = out / "ultrasound"
     select = scan & _MeasuredStretch(folder, patient)
     figures["measured_frames"] = int(select.sum())
     if select.sum() < 10:
