@@ -18,6 +18,7 @@ _COMMAND_MODULES = (
     "drake_us.station_commands",
     "drake_us.atlas.commands",
     "drake_us.perception.commands",
+    "drake_us.perception.camera_commands",
     "drake_us.registration.commands",
     "drake_us.scan.commands",
     "drake_us.scan.evaluate_command",

@@ -66,11 +66,13 @@ _position_driver: &position_driver
   lcm_bus: default
   lcm_status_period: 0.005
 
+# Torque commands every millisecond (the iiwa's FRI cycle): the scan's impedance controller
+# closes its loop through these messages, and at 200 Hz the delay makes the wrist oscillate.
 _torque_driver: &torque_driver
   control_mode: torque_only
   hand_model_name: probe
   lcm_bus: default
-  lcm_status_period: 0.005
+  lcm_status_period: 0.001
 
 Sim:
   <<: *common

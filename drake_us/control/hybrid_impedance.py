@@ -52,6 +52,11 @@ class ImpedanceConfig:
     torque_limit_scale: float = 0.9
     # Control period, s (1 kHz in simulation; the paper's real controller ran at 100 Hz).
     period_s: float = 0.001
+    # Delay the loop adds beyond one control period, s: from a measured state to its torque
+    # acting on the robot (0 in simulation; a real arm over LCM adds a few periods: the driver's
+    # status and command messages, the robot's own cycle). The gains are capped for stability
+    # over period_s + loop_delay_s.
+    loop_delay_s: float = 0.0
 
 
 def ValidateImpedanceConfig(config: ImpedanceConfig, *, force_limit_N: float) -> None:
@@ -69,6 +74,8 @@ def ValidateImpedanceConfig(config: ImpedanceConfig, *, force_limit_N: float) ->
             f"safety force limit of {force_limit_N:g} N")
     if config.period_s <= 0 or config.damping_ratio <= 0:
         raise DrakeUsError("the control period and damping ratio must be positive")
+    if config.loop_delay_s < 0:
+        raise DrakeUsError("the controller's loop_delay_s must not be negative")
 
 
 def RotationError(R_WP: np.ndarray, R_WPd: np.ndarray) -> np.ndarray:
@@ -139,8 +146,9 @@ class HybridImpedanceLaw:
         self._eye6 = np.eye(6)
         # A sampled loop stays stable while omega dt <= 0.2 and D dt / m <= 0.4 on every axis;
         # as bounds on the axis inertia m: K / k_cap <= m and D / d_cap <= m.
-        self._k_cap = (0.2 / c.period_s) ** 2
-        self._d_cap = 0.4 / c.period_s
+        dt = c.period_s + c.loop_delay_s
+        self._k_cap = (0.2 / dt) ** 2
+        self._d_cap = 0.4 / dt
         self._K_over_cap = self._K / self._k_cap
         self._K_stiff_over_cap = self._K_stiff / self._k_cap
         # The force integrator's step per newton of error, m/N, for the compliant stiffness.

@@ -1,5 +1,6 @@
-"""``drake-us scan``: the autonomous scan of a volunteer (``--volunteer``), or a force-controlled
-scan along a given probe-pose path (simulated)."""
+"""``drake-us scan``: the autonomous scan of a volunteer (``--volunteer``, simulated), of a patient
+on the real station (``--hardware``), or a force-controlled scan along a given probe-pose path
+(simulated)."""
 
 from __future__ import annotations
 
@@ -31,7 +32,11 @@ def Register(subparsers) -> None:
         "Without --volunteer: plan a scan along a probe-pose path (CSV rows x,y,z,qw,qx,qy,qz of "
         "X_BP, metres; default: a line along the top of the placeholder arm) and run it in "
         "simulation with the hybrid impedance controller and the safety supervisor. Every check "
-        "(NaN poses, unreachable poses, a target force above the limit) runs before anything moves.",
+        "(NaN poses, unreachable poses, a target force above the limit) runs before anything moves. "
+        "With --hardware: the same autonomous scan on the real station (HardwareScan: the iiwa "
+        "over Drake's LCM driver messages, the camera's lcmt_image_array, the scanner's video "
+        "through a frame grabber) in real time, into the run folder --out without the truth's "
+        "figures; --dry-run plans the path above the skin and never touches.",
     )
     parser.add_argument("--volunteer", default=None,
                         help="virtual volunteer V1..V6: run the autonomous scan on it")
@@ -46,8 +51,22 @@ def Register(subparsers) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     parser.add_argument("--scenario-file", default=str(DEFAULT_SCENARIO_FILE),
                         help="scenario YAML file (default: %(default)s)")
-    parser.add_argument("--scenario-name", default="SimScan",
-                        help="torque-mode variant to run (default: SimScan)")
+    parser.add_argument("--scenario-name", default=None,
+                        help="torque-mode variant to run (default: SimScan; HardwareScan with "
+                        "--hardware)")
+    parser.add_argument("--hardware", action="store_true",
+                        help="scan on the real station (a Hardware* scenario): see the README's "
+                        "Hardware section for the steps before")
+    grabber = parser.add_mutually_exclusive_group()
+    grabber.add_argument("--ultrasound-device", type=int, default=None,
+                         help="--hardware: OpenCV device index of the frame grabber on the "
+                         "scanner's video output (default: the config's hardware.frame_grabber)")
+    grabber.add_argument("--ultrasound-video", type=Path, default=None,
+                         help="--hardware: read the ultrasound frames from this video file instead")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="--hardware: everything runs, but the path is planned "
+                        "hardware.dry_run_lift_m (3 cm) above the skin along the beam and followed "
+                        "without contact")
     parser.add_argument("--path", type=Path, default=None,
                         help="probe-pose path CSV (N rows x,y,z,qw,qx,qy,qz; a header is allowed)")
     parser.add_argument("--config", type=Path, default=None,
@@ -82,8 +101,13 @@ def _RunScan(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
+    if args.hardware:
+        return _RunHardwareScan(args)
+    if args.dry_run or args.ultrasound_device is not None or args.ultrasound_video is not None:
+        raise DrakeUsError("--dry-run, --ultrasound-device and --ultrasound-video are for --hardware")
     if args.volunteer is not None:
         return _RunVolunteerScan(args)
+    args.scenario_name = args.scenario_name or "SimScan"
     from drake_us.control.config import LoadScanRunConfig
     from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
     from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray
@@ -95,7 +119,8 @@ def _RunScan(args: argparse.Namespace) -> int:
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
     if scenario.hardware:
         raise DrakeUsError(
-            f"scenario '{args.scenario_name}' drives the real robot; `drake-us scan` simulates")
+            f"scenario '{args.scenario_name}' drives the real robot: add --hardware (the autonomous "
+            "scan) or use a Sim* scenario")
     if args.path is not None:
         poses = PosesFromArray(_ReadPath(args.path))
     else:
@@ -144,7 +169,7 @@ def _RunVolunteerScan(args: argparse.Namespace) -> int:
     from drake_us.scan.config import LoadScanPipelineConfig
     from drake_us.scan.run import RunScanCase
 
-    if args.path is not None or args.scenario_name != "SimScan":
+    if args.path is not None or args.scenario_name not in (None, "SimScan"):
         raise DrakeUsError("--volunteer plans its own path on the SimScan station; --path and "
                            "--scenario-name are for the path-following scan")
     if args.out is None:
@@ -162,6 +187,36 @@ def _RunVolunteerScan(args: argparse.Namespace) -> int:
     keys = ("status", "cross_track_mean_mm", "cross_track_max_mm", "force_rms_N",
             "force_max_err_N", "visible_fraction", "radius_error_mean_mm", "radius_error_max_mm",
             "realtime_factor")
+    print(json.dumps({k: _Round(report.get(k)) for k in keys}))
+    print(f"run folder: {Path(args.out).resolve()} (report.json, report.html)")
+    return 0 if report.get("status") == "completed" else 3
+
+
+def _RunHardwareScan(args: argparse.Namespace) -> int:
+    from drake_us.scan.config import LoadScanPipelineConfig
+    from drake_us.scan.hardware_run import HardwareScanConfig, RunHardwareScan
+    from drake_us.scenario import LoadScenario
+
+    if args.volunteer is not None or args.elbow_deg is not None or args.path is not None:
+        raise DrakeUsError("--hardware scans the patient on the table: --volunteer, --elbow-deg and "
+                           "--path are for simulation")
+    if args.out is None:
+        raise DrakeUsError("--hardware needs --out RUN, the run folder")
+    config = _OverrideAndValidate(LoadScanPipelineConfig(args.config), args)
+    config = HardwareScanConfig(config, ultrasound_device=args.ultrasound_device,
+                                ultrasound_video=args.ultrasound_video)
+    scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name or "HardwareScan")
+    if not scenario.hardware:
+        raise DrakeUsError(f"scenario '{args.scenario_name}' is simulated; --hardware needs HardwareScan")
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    report = RunHardwareScan(args.out, scenario=scenario, config=config, dry_run=args.dry_run,
+                             meshcat=meshcat, replay=args.replay, progress=not args.quiet)
+    keys = ("status", "force_rms_N", "force_max_err_N", "visible_fraction", "realtime_factor")
     print(json.dumps({k: _Round(report.get(k)) for k in keys}))
     print(f"run folder: {Path(args.out).resolve()} (report.json, report.html)")
     return 0 if report.get("status") == "completed" else 3

@@ -71,6 +71,10 @@ class HardwareConfig:
     # and followed without contact, m (more than the registration's error, so the probe never
     # touches).
     dry_run_lift_m: float = 0.03
+    # The controller's loop_delay_s on the real robot, s: a measured state reaches the torque it
+    # causes a few milliseconds later over LCM (status, command, the robot's cycle); the gains
+    # are capped for it (drake_us.control.hybrid_impedance).
+    controller_loop_delay_s: float = 0.003
     # How long the runner waits for the robot's first IIWA_STATUS and the camera's first frame
     # before anything runs, s of wall-clock time.
     wait_for_devices_s: float = 10.0

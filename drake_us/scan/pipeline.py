@@ -299,7 +299,9 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
                                                     q_home=q_home, X_WP_home=X_WP_home,
                                                     dry_run=dry_run))
     builder.Connect(planner.GetOutputPort("plan"), source.GetInputPort("plan"))
-    loop = AddControlLoop(builder, scenario, station, source, robot, impedance=c.impedance,
+    impedance = (dataclasses.replace(c.impedance, loop_delay_s=c.hardware.controller_loop_delay_s)
+                 if hardware else c.impedance)
+    loop = AddControlLoop(builder, scenario, station, source, robot, impedance=impedance,
                           safety=c.safety, force_sensor=c.force_sensor, add_gravity=False)
 
     # Imaging: the probe's pose -> B-mode frames at 30 Hz.
