@@ -42,11 +42,9 @@ def Register(subparsers) -> None:
 
 
 def _Publish(args: argparse.Namespace) -> int:
-    from pydrake.lcm import DrakeLcm
-
     from drake_us.perception.lcm_camera import FolderFrames, PublishCamera
     from drake_us.perception.simulation import StationIntrinsics
-    from drake_us.scan.hardware_run import LcmOfScenario
+    from drake_us.scan.hardware_run import LcmOfScenario, MakeLcm
     from drake_us.scenario import LoadScenario
 
     scenario = LoadScenario(filename=args.scenario_file, scenario_name=args.scenario_name)
@@ -70,7 +68,7 @@ def _Publish(args: argparse.Namespace) -> int:
     else:
         next_frame = FolderFrames(args.folder, intrinsics)
         what = f"{args.folder} ({len(next_frame)} frames, looped)"
-    lcm = DrakeLcm(args.lcm_url) if args.lcm_url else LcmOfScenario(scenario)
+    lcm = MakeLcm(args.lcm_url) if args.lcm_url else LcmOfScenario(scenario)
     channel = scenario.camera.lcm_channel
     print(f"publishing {what} on {channel} at {fps:g} fps; Ctrl-C stops", flush=True)
     try:

@@ -72,36 +72,42 @@ class RgbdFrameSource(LeafSystem):
         super().__init__()
         self._next = next_frame
         W, H = intrinsics.width, intrinsics.height
-        self._state = self.DeclareAbstractState(AbstractValue.Make(_Images(None, W, H)))
+        self._size = (W, H)
+        # numpy arrays in the state (Drake deep-copies abstract state; its images do not copy).
+        blank = (np.zeros((H, W, 3), np.uint8), np.zeros((H, W), np.float32))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(blank))
         ticket = {self.abstract_state_ticket(self._state)}
         self.DeclareAbstractOutputPort("color_image", lambda: AbstractValue.Make(ImageRgba8U(W, H)),
-                                       lambda c, o: o.set_value(self._Held(c)[0]),
-                                       prerequisites_of_calc=ticket)
+                                       self._CalcColor, prerequisites_of_calc=ticket)
         self.DeclareAbstractOutputPort("depth_image", lambda: AbstractValue.Make(ImageDepth32F(W, H)),
-                                       lambda c, o: o.set_value(self._Held(c)[1]),
-                                       prerequisites_of_calc=ticket)
-        self._size = (W, H)
+                                       self._CalcDepth, prerequisites_of_calc=ticket)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._Grab)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._Grab)
 
     def _Held(self, context):
         return context.get_abstract_state(self._state).get_value()
 
+    def _CalcColor(self, context, output):
+        color = ImageRgba8U(*self._size)
+        color.mutable_data[..., :3] = self._Held(context)[0]
+        color.mutable_data[..., 3] = 255
+        output.set_value(color)
+
+    def _CalcDepth(self, context, output):
+        depth = ImageDepth32F(*self._size)
+        depth.mutable_data[..., 0] = self._Held(context)[1]
+        output.set_value(depth)
+
     def _Grab(self, context, state):
-        state.get_mutable_abstract_state(self._state).set_value(_Images(self._next(), *self._size))
-        return EventStatus.Succeeded()
-
-
-def _Images(frame: RgbdFrame | None, W: int, H: int) -> tuple:
-    color, depth = ImageRgba8U(W, H), ImageDepth32F(W, H)
-    if frame is not None:
+        frame = self._next()
+        W, H = self._size
         if frame.depth_m.shape != (H, W) or frame.color.shape[:2] != (H, W):
             raise DrakeUsError(f"a camera frame of {frame.depth_m.shape[1]} x {frame.depth_m.shape[0]} "
                                f"pixels does not match the camera's {W} x {H}")
-        color.mutable_data[..., :3] = frame.color[..., :3]
-        color.mutable_data[..., 3] = 255
-        depth.mutable_data[..., 0] = np.nan_to_num(frame.depth_m, nan=0.0)
-    return color, depth
+        # Drake's depth images mark invalid pixels 0 ("too close"); NaN is never sent.
+        held = (np.array(frame.color[..., :3], np.uint8), np.nan_to_num(frame.depth_m, nan=0.0, posinf=np.inf).astype(np.float32))
+        state.get_mutable_abstract_state(self._state).set_value(held)
+        return EventStatus.Succeeded()
 
 
 class FolderFrames:

@@ -111,7 +111,8 @@ class CameraSource(LeafSystem):
             depth = self._ReplayFrame(context).depth_m
         image = ImageDepth32F(depth.shape[1], depth.shape[0])
         # Drake marks invalid depth as 0 (too close) or inf (too far); NaN is never produced.
-        image.mutable_data[..., 0] = np.nan_to_num(depth, nan=0.0)
+        # (nan_to_num alone would turn inf into the largest float, a "valid" depth.)
+        image.mutable_data[..., 0] = np.nan_to_num(depth, nan=0.0, posinf=np.inf)
         output.set_value(image)
 
     def _CalcIntrinsics(self, context, output):

@@ -63,6 +63,8 @@ def Register(subparsers) -> None:
                          "scanner's video output (default: the config's hardware.frame_grabber)")
     grabber.add_argument("--ultrasound-video", type=Path, default=None,
                          help="--hardware: read the ultrasound frames from this video file instead")
+    parser.add_argument("--lcm-url", default=None,
+                        help="--hardware: LCM URL instead of the scenario's bus (memq:// in tests)")
     parser.add_argument("--dry-run", action="store_true",
                         help="--hardware: everything runs, but the path is planned "
                         "hardware.dry_run_lift_m (3 cm) above the skin along the beam and followed "
@@ -103,8 +105,10 @@ def _RunScan(args: argparse.Namespace) -> int:
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
     if args.hardware:
         return _RunHardwareScan(args)
-    if args.dry_run or args.ultrasound_device is not None or args.ultrasound_video is not None:
-        raise DrakeUsError("--dry-run, --ultrasound-device and --ultrasound-video are for --hardware")
+    if (args.dry_run or args.ultrasound_device is not None or args.ultrasound_video is not None
+            or args.lcm_url is not None):
+        raise DrakeUsError("--dry-run, --ultrasound-device, --ultrasound-video and --lcm-url are for "
+                           "--hardware")
     if args.volunteer is not None:
         return _RunVolunteerScan(args)
     args.scenario_name = args.scenario_name or "SimScan"
@@ -214,8 +218,13 @@ def _RunHardwareScan(args: argparse.Namespace) -> int:
 
         meshcat = Meshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    lcm = None
+    if args.lcm_url:
+        from drake_us.scan.hardware_run import MakeLcm
+
+        lcm = MakeLcm(args.lcm_url)
     report = RunHardwareScan(args.out, scenario=scenario, config=config, dry_run=args.dry_run,
-                             meshcat=meshcat, replay=args.replay, progress=not args.quiet)
+                             lcm=lcm, meshcat=meshcat, replay=args.replay, progress=not args.quiet)
     keys = ("status", "force_rms_N", "force_max_err_N", "visible_fraction", "realtime_factor")
     print(json.dumps({k: _Round(report.get(k)) for k in keys}))
     print(f"run folder: {Path(args.out).resolve()} (report.json, report.html)")

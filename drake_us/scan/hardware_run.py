@@ -38,7 +38,7 @@ TRUTH_ONLY_KEYS = ("cross_track_mean_mm", "cross_track_max_mm", "along_track_mea
 
 @dataclasses.dataclass
 class HardwareScan:
-    """A built, initialized hardware scan: its pipeline and simulator (real time or not)."""
+    """A built hardware scan: its pipeline, simulator (real time or not) and LCM."""
 
     pipe: object
     simulator: object
@@ -46,6 +46,7 @@ class HardwareScan:
     config: ScanPipelineConfig
     out: Path
     dry_run: bool
+    lcm: object
 
 
 def HardwareScanConfig(config: ScanPipelineConfig | None, *, ultrasound_device: "int | None" = None,
@@ -78,14 +79,23 @@ def HardwareScanConfig(config: ScanPipelineConfig | None, *, ultrasound_device: 
     return config
 
 
-def LcmOfScenario(scenario):
-    """The DrakeLcm of the bus the scenario's iiwa driver talks on."""
+def MakeLcm(url_or_params):
+    """A DrakeLcm from a URL or DrakeLcmParams; one DrakeUsError when it cannot be opened."""
     from pydrake.lcm import DrakeLcm
 
+    try:
+        return DrakeLcm(url_or_params)
+    except RuntimeError as e:
+        url = getattr(url_or_params, "lcm_url", url_or_params)
+        raise DrakeUsError(f"cannot open LCM {url}: {str(e).strip().splitlines()[0]}") from None
+
+
+def LcmOfScenario(scenario):
+    """The DrakeLcm of the bus the scenario's iiwa driver talks on."""
     bus = scenario.iiwa_driver.lcm_bus
     if bus not in scenario.lcm_buses:
         raise DrakeUsError(f"the iiwa driver's lcm_bus '{bus}' is not in the scenario's lcm_buses")
-    return DrakeLcm(scenario.lcm_buses[bus])
+    return MakeLcm(scenario.lcm_buses[bus])
 
 
 def WaitForDevices(lcm, scenario, timeout_s: float) -> None:
@@ -108,11 +118,9 @@ def WaitForDevices(lcm, scenario, timeout_s: float) -> None:
                            "`drake-us camera publish` first")
 
 
-def StartHardwareScan(scenario, config: ScanPipelineConfig, out_dir, *, lcm=None, dry_run: bool = False,
+def BuildHardwareScan(scenario, config: ScanPipelineConfig, out_dir, *, lcm=None, dry_run: bool = False,
                       meshcat=None, realtime: bool = True) -> HardwareScan:
-    """Builds the hardware scan (run folder ``out_dir``), waits for the robot and the camera and
-    initializes the Diagram at the robot's measured posture. Nothing is commanded before the
-    robot's state is known."""
+    """Builds the hardware scan (run folder ``out_dir``); ``InitializeHardwareScan`` starts it."""
     from pydrake.common.yaml import yaml_dump_typed
     from pydrake.systems.analysis import Simulator
 
@@ -129,10 +137,19 @@ def StartHardwareScan(scenario, config: ScanPipelineConfig, out_dir, *, lcm=None
     lcm = lcm if lcm is not None else LcmOfScenario(scenario)
     pipe = MakeScanPipeline(scenario, config, None, ultrasound_dir=out / "ultrasound", meshcat=meshcat,
                             lcm=lcm, dry_run=dry_run)
-    WaitForDevices(lcm, scenario, config.hardware.wait_for_devices_s)
     simulator = Simulator(pipe.diagram)
     if realtime:
         simulator.set_target_realtime_rate(1.0)
+    return HardwareScan(pipe=pipe, simulator=simulator, scenario=scenario, config=config, out=out,
+                        dry_run=dry_run, lcm=lcm)
+
+
+def InitializeHardwareScan(scan: HardwareScan) -> None:
+    """Waits for the robot's state and the camera's first frame, then initializes the Diagram
+    from them; the robot must stand at the scenario's home posture. Nothing is commanded before
+    the robot's state is known."""
+    pipe, scenario, simulator = scan.pipe, scan.scenario, scan.simulator
+    WaitForDevices(scan.lcm, scenario, scan.config.hardware.wait_for_devices_s)
     context = simulator.get_mutable_context()
     pipe.diagram.GetInputPort("stop_request").FixValue(context, [0.0])
     pipe.diagram.GetInputPort("estop").FixValue(context, [0.0])
@@ -145,8 +162,6 @@ def StartHardwareScan(scenario, config: ScanPipelineConfig, out_dir, *, lcm=None
     if np.max(np.abs(q - home)) > 0.02:
         raise DrakeUsError(f"the robot is not at the scenario's home posture (off by "
                            f"{np.degrees(np.max(np.abs(q - home))):.1f} deg): move it home first")
-    return HardwareScan(pipe=pipe, simulator=simulator, scenario=scenario, config=config, out=out,
-                        dry_run=dry_run)
 
 
 def FinishHardwareScan(scan: HardwareScan, status: str, clock, wall_s: float, *,
@@ -181,7 +196,8 @@ def RunHardwareScan(out_dir, *, scenario, config: ScanPipelineConfig, dry_run: b
 
         meshcat = Meshcat()
     recording = _StartReplay(meshcat) if (meshcat is not None and replay) else None
-    scan = StartHardwareScan(scenario, config, out_dir, lcm=lcm, dry_run=dry_run, meshcat=meshcat)
+    scan = BuildHardwareScan(scenario, config, out_dir, lcm=lcm, dry_run=dry_run, meshcat=meshcat)
+    InitializeHardwareScan(scan)
     label = "hardware (dry run)" if dry_run else "hardware"
     status, clock, wall = RunScanLoop(scan.simulator, scan.pipe, config, scan.out, label, progress=progress)
     return FinishHardwareScan(scan, status, clock, wall, replay_meshcat=meshcat if recording else None)
