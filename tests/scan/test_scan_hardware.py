@@ -86,7 +86,10 @@ def test_hardware_pipeline_over_lcm_registers_plans_and_approaches(tmp_path):
     from drake_us.imaging.frame_folder import LoadFrameFolder
     from drake_us.robot.model import MakeRobotModel
     from drake_us.scan.config import ScanPipelineConfig
-    from drake_us.scan.hardware_run import BuildHardwareScan, HardwareScanConfig, InitializeHardwareScan
+    import time
+
+    from drake_us.scan.hardware_run import (BuildHardwareScan, FinishHardwareScan, HardwareScanConfig,
+                                            InitializeHardwareScan)
 
     lcm = DrakeLcm("memq://")
     config = ScanPipelineConfig()
@@ -108,14 +111,17 @@ def test_hardware_pipeline_over_lcm_registers_plans_and_approaches(tmp_path):
 
     model = MakeRobotModel(scenario)
     p_home = _TipPose(model, Q()).translation()
-    t, dt, modes = 0.0, 0.001, []
-    supervisor = pipe.loop.supervisor
+    t, dt, modes, clock = 0.0, 0.001, [], []
+    supervisor, source = pipe.loop.supervisor, pipe.loop.source
+    start = time.perf_counter()
     while t < 3.0 - 1e-9:
         t += dt
         robot_sim.AdvanceTo(t)
         scan.simulator.AdvanceTo(t)
         if round(t / dt) % 50 == 0:
             modes.append(supervisor.GetOutputPort("status").Eval(supervisor.GetMyContextFromRoot(context))[0])
+            phase = source.GetOutputPort("phase").Eval(source.GetMyContextFromRoot(context))[0]
+            clock.append((t, time.perf_counter() - start, phase))
 
     registration = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
     assert registration.converged, registration.message
@@ -130,8 +136,18 @@ def test_hardware_pipeline_over_lcm_registers_plans_and_approaches(tmp_path):
     p_now = _TipPose(model, Q()).translation()
     d0, d1 = np.linalg.norm(p_hover - p_home), np.linalg.norm(p_hover - p_now)
     assert d0 > 0.1 and d1 < 0.8 * d0, (d0, d1)
+    # The run folder without a truth: the truth-free figures, and which are missing.
+    report = FinishHardwareScan(scan, "stopped by the test", np.array(clock), time.perf_counter() - start)
+    saved = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert saved["hardware"] is True and saved["status"] == "stopped by the test"
+    assert saved["robot_moved"] is True and saved["realtime_factor"] > 0
+    assert saved["registration_message"] == registration.message
+    assert "cross_track_mean_mm" not in saved and "cross_track_mean_mm" in saved["unavailable_without_truth"]
+    assert report["frames"] >= 80
+    assert (tmp_path / "run" / "report.html").is_file()
+    assert (tmp_path / "run" / "registration" / "poses.csv").is_file()
+    assert not (tmp_path / "run" / "registration" / "truth.csv").exists()
     # The grabbed frames were recorded, each with the FK pose of the measured joints (no truth).
-    pipe.recorder.Close()
     folder = LoadFrameFolder(tmp_path / "run" / "ultrasound")
     assert len(folder) >= 80
     assert not (tmp_path / "run" / "ultrasound" / "masks_truth").exists()
