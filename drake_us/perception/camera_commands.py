@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -64,6 +65,8 @@ def _Publish(args: argparse.Namespace) -> int:
             kinect.Close()
             raise DrakeUsError(f"the Kinect's depth is {k.width} x {k.height}; the scenario's camera is "
                                f"{intrinsics.width} x {intrinsics.height}")
+        # The scenario's camera.config should carry these (the extraction uses the scenario's).
+        print(json.dumps({"kinect_intrinsics": dataclasses.asdict(k)}), flush=True)
         next_frame, close, what = kinect.Frame, kinect.Close, f"Azure Kinect {args.device_id}"
     else:
         next_frame = FolderFrames(args.folder, intrinsics)
