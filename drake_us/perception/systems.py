@@ -117,7 +117,8 @@ class CameraSource(LeafSystem):
             depth = self._ReplayFrame(context).depth_m
         image = ImageDepth32F(depth.shape[1], depth.shape[0])
         # Drake marks invalid depth as 0 (too close) or inf (too far); NaN is never produced.
-        image.mutable_data[..., 0] = np.nan_to_num(depth, nan=0.0)
+        # (nan_to_num alone would turn inf into the largest float, a "valid" depth.)
+        image.mutable_data[..., 0] = np.nan_to_num(depth, nan=0.0, posinf=np.inf)
         output.set_value(image)
 
     def _CalcIntrinsics(self, context, output):
@@ -328,14 +329,18 @@ class PatientMotionMonitor(LeafSystem):
         if not self._config.enabled or held.verdict.moved:
             return EventStatus.DidNothing()
         if held.ref_depth is None:
-            if held.no_reference:
+            if int(self._phase_in.Eval(context)[0]) in self._watched:
+                # Moving without a reference (none was ever seen): nothing to compare with.
                 return EventStatus.DidNothing()
             try:
                 target = self._target_in.Eval(context)
                 new = _MotionState(ref_depth=_DepthArray(self._depth_in.Eval(context)),
                                    arm_mask=target.forearm_mask | target.upperarm_mask)
             except DrakeUsError as e:
-                # No arm in the plan's frame: the registration fails on it too, nothing moves.
+                # No arm (yet: on hardware the first camera frame may come late): tried again at
+                # the next check; without an arm the registration fails too and nothing moves.
+                if held.no_reference:
+                    return EventStatus.DidNothing()
                 new = _MotionState(no_reference=str(e) or "no arm in the frame")
         elif int(self._phase_in.Eval(context)[0]) in self._watched:
             change = CompareArmSurface(held.ref_depth, held.arm_mask,

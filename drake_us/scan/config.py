@@ -21,7 +21,7 @@ from pathlib import Path
 from drake_us.control.force_sensor import ForceSensorConfig
 from drake_us.control.hybrid_impedance import ImpedanceConfig
 from drake_us.control.safety import SafetyConfig
-from drake_us.imaging.config import UltrasoundConfig
+from drake_us.imaging.config import FrameGrabberConfig, UltrasoundConfig
 from drake_us.perception.motion import MotionMonitorConfig
 from drake_us.planning.scan_plan import ScanConfig
 from drake_us.registration.config import RegistrationConfig
@@ -29,11 +29,23 @@ from drake_us.segmentation.config import CenteringConfig
 from drake_us.yaml_config import LoadConfigFile
 
 
+# The scan's control period and, in simulation, the plant's step, s: 500 Hz, as Drake's own
+# ManipulationStation steps its iiwa (the paper's controller ran at 100 Hz). Against 1 kHz the
+# demo's figures are the same to a few hundredths (force error 0.165 N RMS both, radius error
+# 0.011 / 0.030 mm against 0.012 / 0.028 mm) at 70 % of the plant thread's cost
+# (benchmarks/scan.py). Set impedance.period_s and safety.period_s to 0.001 for 1 kHz.
+PIPELINE_CONTROL_PERIOD_S = 0.002
+
+
+def _PipelineImpedance() -> ImpedanceConfig:
+    return ImpedanceConfig(period_s=PIPELINE_CONTROL_PERIOD_S)
+
+
 def _PipelineSafety() -> SafetyConfig:
     # The ultrasound watchdog is the scan's own (it pauses the path when frames stop, see
     # ScanPipelineConfig.frame_timeout_s); the supervisor's is the last line behind it: a grabber
     # frozen for 2 s holds the robot for good.
-    return SafetyConfig(image_deadline_s=2.0)
+    return SafetyConfig(image_deadline_s=2.0, period_s=PIPELINE_CONTROL_PERIOD_S)
 
 
 def _PipelineCentering() -> CenteringConfig:
@@ -69,6 +81,28 @@ class FaultConfig:
 
 
 @dataclasses.dataclass
+class HardwareConfig:
+    """The real station (``drake-us scan --hardware``); unused in simulation."""
+
+    # The scanner's video output through an OpenCV frame grabber: where the B-mode image sits in
+    # the video, the size it is resized to and the frame rate (--ultrasound-device /
+    # --ultrasound-video override its device). Pixel spacing follows from the ultrasound
+    # section: the probe's array spans the columns, image.depth_m the rows.
+    frame_grabber: FrameGrabberConfig = dataclasses.field(default_factory=FrameGrabberConfig)
+    # --dry-run: the registered path is planned this far above the skin along each pose's beam,
+    # and followed without contact, m (more than the registration's error, so the probe never
+    # touches).
+    dry_run_lift_m: float = 0.03
+    # The controller's loop_delay_s on the real robot, s: a measured state reaches the torque it
+    # causes a few milliseconds later over LCM (status, command, the robot's cycle); the gains
+    # are capped for it (drake_us.control.hybrid_impedance).
+    controller_loop_delay_s: float = 0.003
+    # How long the runner waits for the robot's first IIWA_STATUS and the camera's first frame
+    # before anything runs, s of wall-clock time.
+    wait_for_devices_s: float = 10.0
+
+
+@dataclasses.dataclass
 class ScanPipelineConfig:
     """One autonomous scan: the patient, and every stage's settings."""
 
@@ -96,7 +130,8 @@ class ScanPipelineConfig:
     # Largest simulated time, s (a stuck scan ends with status "timeout").
     max_sim_s: float = 400.0
     scan: ScanConfig = dataclasses.field(default_factory=ScanConfig)
-    impedance: ImpedanceConfig = dataclasses.field(default_factory=ImpedanceConfig)
+    # impedance.period_s is the control loop's period and the simulated plant's step.
+    impedance: ImpedanceConfig = dataclasses.field(default_factory=_PipelineImpedance)
     safety: SafetyConfig = dataclasses.field(default_factory=_PipelineSafety)
     force_sensor: ForceSensorConfig = dataclasses.field(default_factory=ForceSensorConfig)
     registration: RegistrationConfig = dataclasses.field(default_factory=RegistrationConfig)
@@ -106,6 +141,7 @@ class ScanPipelineConfig:
     # it was planned on stops the scan (lift off along the beam).
     motion_monitor: MotionMonitorConfig = dataclasses.field(default_factory=MotionMonitorConfig)
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    hardware: HardwareConfig = dataclasses.field(default_factory=HardwareConfig)
 
 
 def LoadScanPipelineConfig(path: "str | Path | None" = None) -> ScanPipelineConfig:
