@@ -28,6 +28,15 @@ from drake_us.planning.path import ValidatePath
 from drake_us.station import AddStationModels
 
 
+class UnreachablePoseError(DrakeUsError):
+    """A path pose no joint configuration reaches (``index``: which, ``p_W``: where, m)."""
+
+    def __init__(self, message: str, index: int, p_W: np.ndarray):
+        super().__init__(message)
+        self.index = int(index)
+        self.p_W = np.asarray(p_W, dtype=float)
+
+
 @dataclasses.dataclass
 class IkConfig:
     """Tolerances and margins of the path IK."""
@@ -137,9 +146,10 @@ class PathIk:
             q = self.Solve(X, q_prev, home_weight=None if i == 0 and q_start is None else 0.0)
             if q is None:
                 p = X.translation()
-                raise DrakeUsError(
+                raise UnreachablePoseError(
                     f"probe pose {i} of the path (at {p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f} m) is "
-                    "unreachable within the joint margins without touching the table or patient")
+                    "unreachable within the joint margins without touching the table or patient",
+                    i, p)
             if out and np.max(np.abs(q - out[-1])) > self.config.max_joint_step_rad:
                 raise DrakeUsError(
                     f"the joint path would jump (elbow/wrist flip) between poses {i - 1} and {i};"

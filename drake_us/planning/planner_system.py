@@ -10,7 +10,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_us.errors import DrakeUsError
+from drake_us.planning.ik import UnreachablePoseError
 from drake_us.planning.path import LimitBeamTilt, PosesFromArray
+from drake_us.planning.reach import SuggestPatientShift
 from drake_us.planning.scan_plan import PlanScan, ScanConfig, ScanPlan
 
 _log = logging.getLogger(__name__)
@@ -34,6 +36,9 @@ class PlannerState:
     planned_at_s: float = float("nan")
     # How many registered poses were turned back toward the vertical (LimitBeamTilt).
     turned_poses: int = 0
+    # When the path was out of reach: the shift of the arm (m, base frame) that brings it
+    # within reach (drake_us.planning.reach), else None.
+    suggested_shift_W: np.ndarray | None = None
 
     def __deepcopy__(self, memo):
         # Never changed once made (the planner sets a new one): Drake copies abstract state at
@@ -132,12 +137,31 @@ class ScanPlanner(LeafSystem):
             new.status, new.message = PlanStatus.PLANNED, ""
             _log.info("t=%.3f s: scan planned: %.1f s along %d poses", context.get_time(),
                       new.plan.scan.duration, len(path))
+        except UnreachablePoseError as e:
+            new.status, new.message = PlanStatus.FAILED, str(e)
+            suggestion = SuggestPatientShift(self._Ik(), poses, scenario=self._scenario,
+                                             failing_p_W=e.p_W)
+            if suggestion is not None:
+                new.suggested_shift_W = suggestion.shift_W
+                new.message += f"; {suggestion.Text()}"
+            else:
+                new.message += "; no shift of the arm on the table up to 30 cm brings it within reach"
+            _log.warning("t=%.3f s: planning refused the registered path: %s",
+                         context.get_time(), new.message)
         except DrakeUsError as e:
             new.status, new.message = PlanStatus.FAILED, str(e)
             _log.warning("t=%.3f s: planning refused the registered path: %s",
                          context.get_time(), e)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    def _Ik(self):
+        # The planner's own IK (the one PlanScan made when none was given is not kept).
+        if self._ik is None:
+            from drake_us.planning.ik import PathIk
+
+            self._ik = PathIk(self._scenario, self._config.ik)
+        return self._ik
 
     def _CalcPlan(self, context, output):
         output.set_value(self.Held(context).plan)

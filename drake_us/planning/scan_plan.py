@@ -19,7 +19,7 @@ from pydrake.trajectories import PiecewisePolynomial, PiecewisePose
 
 from drake_us.errors import DrakeUsError
 from drake_us.planning.blending import BlendingConfig
-from drake_us.planning.ik import IkConfig, PathIk
+from drake_us.planning.ik import IkConfig, PathIk, UnreachablePoseError
 from drake_us.planning.path import DensifyPath, ValidatePath
 from drake_us.planning.timing import TimedPath, TimeJointPath, TimingConfig
 
@@ -130,14 +130,16 @@ def PlanScan(scenario, poses: list[RigidTransform], config: ScanConfig, *,
     X_hover = RigidTransform(X0.rotation(), X0.translation() - config.hover_distance_m * z0)
     q_hover = ik.Solve(X_hover, ik.home)
     if q_hover is None:
-        raise DrakeUsError("the approach pose above the first path pose is unreachable")
+        raise UnreachablePoseError("the approach pose above the first path pose is unreachable",
+                                   0, X_hover.translation())
     q_scan = ik.SolvePath(dense, q_hover)
     Xn = dense[-1]
     zn = Xn.rotation().matrix()[:, 2]
     X_lift = RigidTransform(Xn.rotation(), Xn.translation() - config.liftoff_distance_m * zn)
     q_lift = ik.Solve(X_lift, q_scan[-1])
     if q_lift is None:
-        raise DrakeUsError("the lift-off pose after the last path pose is unreachable")
+        raise UnreachablePoseError("the lift-off pose after the last path pose is unreachable",
+                                   len(dense) - 1, X_lift.translation())
     q_home = ik.home
     approach_line = _JointLine(q_home, q_hover)
     home_line = _JointLine(q_lift, q_home)

@@ -113,6 +113,10 @@ class ScanPipelineConfig:
     seed: int = 0
     # Kinect-like depth noise on the simulated camera (perception.camera.DepthNoiseModel).
     camera_noise: bool = True
+    # Simulation: the volunteer lies this far (m, world = robot base frame) from the station's
+    # patient.X_WA, e.g. where a refused plan asked the arm to be slid ("slide the arm 8 cm
+    # away from the robot (by [+0.08, +0.01, 0] m ...)").
+    patient_shift_W: typing.List[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
     # When the camera frame the plan is made on is taken, s of simulated time.
     look_time_s: float = 0.02
     # The scan's own ultrasound watchdog: no new frame for this long pauses the path (the probe

@@ -134,6 +134,13 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml_dump_typed(config))
     scenario = LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name="SimScan")
+    shift = np.asarray(config.patient_shift_W, dtype=float)
+    if shift.shape != (3,) or not np.all(np.isfinite(shift)) or np.linalg.norm(shift) > 0.3:
+        raise DrakeUsError(f"patient_shift_W must be 3 finite values within 0.3 m, got {config.patient_shift_W}")
+    if np.any(shift):
+        from drake_us.planning.reach import ShiftedScenario
+
+        scenario = ShiftedScenario(scenario, shift)
     # The plant steps with the control loop (a finer plant step would only be sampled by it).
     scenario.plant_config.time_step = config.impedance.period_s
     scenario.simulator_config.max_step_size = config.impedance.period_s
