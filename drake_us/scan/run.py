@@ -323,7 +323,7 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     if held.converged and len(held.poses):
         reg = out / "registration"
         X = patient.X_BA
-        truth_B = SkinTrajectory(patient.arm) @ X.rotation().matrix().T + X.translation()
+        truth_B = (X @ SkinTrajectory(patient.arm).T).T
         np.savetxt(reg / "truth.csv", truth_B, delimiter=",", header="x,y,z", comments="")
         cross = CrossTrack(held.poses[:, :3], truth_B)
         # Pointwise (along the arm as well): each point against the truth's point at the same
@@ -333,7 +333,7 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
 
         own_A = PointwiseTruth(pipe.registration.path_S[held.kept], ArmModelOf(ATLAS_SUBJECT, 180.0),
                                SkinTrajectory(patient.arm), patient.arm)
-        pointwise = Pointwise(held.poses[:, :3], own_A @ X.rotation().matrix().T + X.translation())
+        pointwise = Pointwise(held.poses[:, :3], (X @ own_A.T).T)
         np.savetxt(reg / "errors.csv", np.column_stack([cross, pointwise]), delimiter=",",
                    header="cross_track_m,pointwise_m", comments="")
         figures["cross_track_mean_mm"] = float(cross.mean() * 1e3)
