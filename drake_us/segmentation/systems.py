@@ -37,11 +37,6 @@ class SegmenterState:
     frame_t_s: float = float("-inf")
     # Asynchronously: the frame on the worker, (timestamp, frame (H, W) uint8).
     pending: tuple | None = None
-    # Where the artery was last seen (column, row px; NaN: never, or not since a blank frame)
-    # and how many frames ago: the track is continued from there, so a frame or two in which
-    # the network misses the artery does not hand the track to some other blob.
-    track_uv: np.ndarray = dc.field(default_factory=lambda: np.full(2, np.nan))
-    frames_since_seen: int = 0
 
 
 def _AsArray(frame):
@@ -82,18 +77,12 @@ class ArterySegmenter(LeafSystem):
     ``asynchronous`` (needs ``ultrasound.timestamp``): each new frame is segmented on a worker
     thread while the simulation runs on; its result comes out one period later (the track still
     goes frame by frame: each frame's network call gets the previous frame's result).
-
-    The tracked component is the one at, or within ``gate_px`` of, where the artery was last
-    seen, for up to ``hold_frames`` frames without it (then, and after a blank frame, e.g. the
-    probe in the air, the largest component starts a new track).
     """
 
     def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
-                 hold_frames: int = 30, numpy_input: bool = False, offset_s: float = 0.0,
-                 asynchronous: bool = False):
+                 numpy_input: bool = False, offset_s: float = 0.0, asynchronous: bool = False):
         super().__init__()
         self._segmenter = segmenter
-        self._hold_frames = int(hold_frames)
         self._async = asynchronous
         self._jobs = {}
         self._executor = None
@@ -127,8 +116,7 @@ class ArterySegmenter(LeafSystem):
         if stamp is not None and stamp <= old.frame_t_s:
             return EventStatus.DidNothing()
         new = SegmenterState(track=old.track, centroid=np.full(2, np.nan),
-                             frame_t_s=stamp if stamp is not None else old.frame_t_s,
-                             track_uv=old.track_uv, frames_since_seen=old.frames_since_seen)
+                             frame_t_s=stamp if stamp is not None else old.frame_t_s)
         if not self._image_port.HasValue(context):
             new.message = "no image connected"
         else:
@@ -137,7 +125,6 @@ class ArterySegmenter(LeafSystem):
                 new.message = why
                 if why == "blank frame":
                     new.mask = np.zeros(_AsArray(self._image_port.Eval(context)).shape, bool)
-                    new.track_uv, new.frames_since_seen = np.full(2, np.nan), 0
             else:
                 self._Finish(new, old, *self._segmenter.Step(frame, old.track))
         self._Store(context, state, old, new)
@@ -157,15 +144,11 @@ class ArterySegmenter(LeafSystem):
 
     def _Finish(self, new: SegmenterState, old: SegmenterState, mask, track) -> None:
         new.mask, new.track = mask, track
-        # Past hold_frames without the artery the old place means little: take what is there.
-        last = old.track_uv if old.frames_since_seen < self._hold_frames else np.full(2, np.nan)
-        uv = TrackComponent(mask, last, self._gate_px)
+        uv = TrackComponent(mask, old.centroid, self._gate_px)
         if uv is not None:
             new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
-            new.track_uv, new.frames_since_seen = np.asarray(uv, float), 0
         else:
             new.message = "no artery in the frame"
-            new.track_uv, new.frames_since_seen = last, old.frames_since_seen + 1
 
     def _Store(self, context, state, old, new) -> None:
         if new.message and new.message != old.message:
@@ -184,8 +167,7 @@ class ArterySegmenter(LeafSystem):
         if old.pending is None and stamp <= newest:
             return EventStatus.DidNothing()
         new = SegmenterState(track=old.track, centroid=np.full(2, np.nan), mask=old.mask,
-                             frame_t_s=old.frame_t_s, message=old.message,
-                             track_uv=old.track_uv, frames_since_seen=old.frames_since_seen)
+                             frame_t_s=old.frame_t_s, message=old.message)
         if old.pending is not None:
             # The frame sent to the worker last period: its result becomes the outputs.
             t_frame, frame = old.pending
@@ -201,7 +183,6 @@ class ArterySegmenter(LeafSystem):
                 if why == "blank frame":
                     new.mask = np.zeros(frame.shape if frame is not None else
                                         _AsArray(self._image_port.Eval(context)).shape, bool)
-                    new.track_uv, new.frames_since_seen = np.full(2, np.nan), 0
             else:
                 if self._executor is None:
                     from concurrent.futures import ThreadPoolExecutor
