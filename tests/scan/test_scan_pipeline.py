@@ -235,3 +235,41 @@ def test_scan_command_refuses_bad_input_in_one_line(tmp_path, capsys, args, mess
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "run" / "force_log.csv").exists()
+
+
+def _PlanOnly(tmp_path, elbow_deg, shift_W=(0.0, 0.0, 0.0)):
+    """The pipeline up to its plan (look, register, plan: 0.06 s of simulated time)."""
+    from pydrake.systems.analysis import Simulator
+
+    from drake_us.paths import DEFAULT_SCENARIO_FILE
+    from drake_us.planning.reach import ShiftedScenario
+    from drake_us.scan.config import ScanPipelineConfig
+    from drake_us.scan.pipeline import MakeScanPipeline, MakeSimulatedPatient
+    from drake_us.scenario import LoadScenario
+
+    config = ScanPipelineConfig()
+    config.elbow_deg = elbow_deg
+    scenario = ShiftedScenario(LoadScenario(filename=str(DEFAULT_SCENARIO_FILE), scenario_name="SimScan"),
+                               shift_W)
+    patient = MakeSimulatedPatient(config, scenario, tmp_path / "patient")
+    pipe = MakeScanPipeline(scenario, config, patient, ultrasound_dir=tmp_path / "ultrasound")
+    simulator = Simulator(pipe.diagram)
+    context = simulator.get_mutable_context()
+    pipe.diagram.GetInputPort("stop_request").FixValue(context, [0.0])
+    pipe.diagram.GetInputPort("estop").FixValue(context, [0.0])
+    simulator.AdvanceTo(0.06)
+    return pipe.planner.Held(pipe.planner.GetMyContextFromRoot(context))
+
+
+@pytest.mark.slow
+def test_a_bent_elbow_out_of_reach_is_refused_with_the_slide_that_makes_it_plan(tmp_path):
+    from drake_us.planning.planner_system import PlanStatus
+
+    refused = _PlanOnly(tmp_path / "as_is", 100.0)
+    assert refused.status == PlanStatus.FAILED
+    assert "unreachable" in refused.message and "slide the arm" in refused.message
+    shift = refused.suggested_shift_W
+    assert shift is not None and 0.02 <= shift[0] <= 0.2
+    # Following it: the same volunteer, lying where the refusal asked, is planned.
+    followed = _PlanOnly(tmp_path / "moved", 100.0, shift)
+    assert followed.status == PlanStatus.PLANNED, followed.message
