@@ -171,7 +171,7 @@ def FinishHardwareScan(scan: HardwareScan, status: str, clock, wall_s: float, *,
 
     pipe, context = scan.pipe, scan.simulator.get_context()
     pipe.recorder.Close()
-    figures, _ = TruthFreeFigures(scan.scenario, pipe, context, scan.out, wall_s, clock)
+    figures, _, _ = TruthFreeFigures(scan.scenario, pipe, context, scan.out, wall_s, clock)
     report = {"hardware": True, "dry_run": bool(scan.dry_run), "status": status}
     report.update({k: v for k, v in figures.items() if k not in TRUTH_ONLY_KEYS})
     report["unavailable_without_truth"] = list(TRUTH_ONLY_KEYS)

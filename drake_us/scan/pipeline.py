@@ -75,6 +75,8 @@ class ScanPipeline:
     motion_monitor: LeafSystem
     # The Meshcat layers of the scan (None without Meshcat).
     drawer: LeafSystem | None = None
+    # Built for a dry run (MakeScanPipeline's dry_run): the centering steers nothing.
+    dry_run: bool = False
 
 
 class FrameWatchdog(LeafSystem):
@@ -447,7 +449,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     return ScanPipeline(diagram=diagram, loop=loop, camera=camera, perception=perception,
                         registration=registration, planner=planner, ultrasound=ultrasound,
                         segmenter=segmenter, centering=centering, recorder=recorder,
-                        watchdog=watchdog, motion_monitor=monitor, drawer=drawer)
+                        watchdog=watchdog, motion_monitor=monitor, drawer=drawer, dry_run=dry_run)
 
 
 def _AddKeypoints(builder: DiagramBuilder, camera, intrinsics, config: ScanPipelineConfig,

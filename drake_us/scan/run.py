@@ -193,8 +193,6 @@ def RunScanLoop(simulator, pipe, config: ScanPipelineConfig, out: Path, label: s
     stop_port = pipe.diagram.GetInputPort("stop_request")
     phase_port = pipe.loop.source.GetOutputPort("phase")
     status_port = pipe.loop.supervisor.GetOutputPort("status")
-    # A dry run leaves the centering's stop out (see MakeScanPipeline).
-    centering_steers = pipe.diagram.GetSubsystemByName("stop_requests").num_input_ports() > 1
     status, clock, camera_saved = None, [], False
     start = time.perf_counter()
     step = 0.25
@@ -251,7 +249,7 @@ def RunScanLoop(simulator, pipe, config: ScanPipelineConfig, out: Path, label: s
                     status = "stopped by the operator"
                 elif motion.moved:
                     status = f"patient moved: {motion.message}"
-                elif centering_stop > 0.5 and centering_steers:
+                elif centering_stop > 0.5 and not pipe.dry_run:  # a dry run's centering steers nothing
                     status = "artery lost: the tracking found no artery in too many frames in a row"
                 else:
                     status = "completed"
@@ -312,12 +310,10 @@ def _SaveCamera(pipe, camera_context, folder: Path) -> None:
 
 def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float, clock) -> dict:
     """Every figure of the report from the logs, the recorded folder and the truth."""
-    from drake_us.planning.command import Phase
     from drake_us.registration.atlas_source import SkinTrajectory
     from drake_us.registration.evaluation import CrossTrack
-    from drake_us.scan.simulate import MeasureScan
 
-    figures, logs = TruthFreeFigures(scenario, pipe, context, out, wall_s, clock)
+    figures, logs, metrics = TruthFreeFigures(scenario, pipe, context, out, wall_s, clock)
     # Registration against the volunteer's own skin trajectory.
     held = pipe.registration.Held(pipe.registration.GetMyContextFromRoot(context))
     if held.converged and len(held.poses):
@@ -340,8 +336,7 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
         figures["cross_track_max_mm"] = float(cross.max() * 1e3)
         figures["along_track_mean_mm"] = float(pointwise.mean() * 1e3)
         figures["along_track_max_mm"] = float(pointwise.max() * 1e3)
-    if np.any(logs.phase == Phase.SCAN):
-        metrics = MeasureScan(scenario, logs)
+    if metrics is not None:
         figures["true_force_rms_N"] = metrics.true_force_rms_N
         figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
     figures.update(_Reconstruction(config, patient, logs, out))
@@ -353,7 +348,8 @@ def TruthFreeFigures(scenario, pipe, context, out: Path, wall_s: float, clock) -
     whether the robot moved, the registration's message and poses (``out/registration/
     poses.csv``), the force error against the target as the controller saw the force, the
     scan frames with the artery found; writes ``out/force_log.csv``. Returns ``(figures,
-    logs)``, the figures that need a truth NaN."""
+    logs, metrics)``: the figures that need a truth NaN, and the scan phase's ScanMetrics
+    (None without a scan phase)."""
     from drake_us.planning.command import Phase
     from drake_us.scan.simulate import CollectLogs, MeasureScan, WriteForceLog
 
@@ -385,12 +381,12 @@ def TruthFreeFigures(scenario, pipe, context, out: Path, wall_s: float, clock) -
         figures["true_force_max_N"] = float(np.max(logs.true_force_N))
     motion = pipe.motion_monitor.Held(pipe.motion_monitor.GetMyContextFromRoot(context)).verdict
     figures["patient_motion_max_fraction"] = float(motion.max_fraction)
-    if np.any(logs.phase == Phase.SCAN):
-        metrics = MeasureScan(scenario, logs)
+    metrics = MeasureScan(scenario, logs) if np.any(logs.phase == Phase.SCAN) else None
+    if metrics is not None:
         figures["force_rms_N"] = metrics.force_rms_N
         figures["force_max_err_N"] = metrics.force_max_err_N
     figures.update(_VisibleFraction(out, logs))
-    return figures, logs
+    return figures, logs, metrics
 
 
 def _ScanFrames(folder, logs) -> np.ndarray:
