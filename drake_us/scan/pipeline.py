@@ -220,9 +220,11 @@ class ArmMotionFault(LeafSystem):
             discrete_state.get_mutable_vector(self._t0).SetAtIndex(0, context.get_time())
 
     def _CalcLift(self, context, output):
+        from drake_us.control.safety import MinJerk
+
         t0 = context.get_discrete_state(self._t0).GetAtIndex(0)
-        s = 0.0 if t0 < 0 else float(np.clip((context.get_time() - t0 - self._start) / self._T, 0.0, 1.0))
-        output.SetAtIndex(0, self._d * s**3 * (10.0 - 15.0 * s + 6.0 * s * s))
+        s = 0.0 if t0 < 0 else (context.get_time() - t0 - self._start) / self._T
+        output.SetAtIndex(0, self._d * MinJerk(s)[0])
 
 
 def _SimulatedPatient(subject: str, elbow_deg: float, work_dir: Path, X_WA: RigidTransform) -> PatientModel:
