@@ -29,11 +29,10 @@ from drake_us.station import AddStationModels
 
 
 class UnreachablePoseError(DrakeUsError):
-    """A path pose no joint configuration reaches (``index``: which, ``p_W``: where, m)."""
+    """A pose no joint configuration reaches (``p_W``: where, m)."""
 
-    def __init__(self, message: str, index: int, p_W: np.ndarray):
+    def __init__(self, message: str, p_W: np.ndarray):
         super().__init__(message)
-        self.index = int(index)
         self.p_W = np.asarray(p_W, dtype=float)
 
 
@@ -148,8 +147,7 @@ class PathIk:
                 p = X.translation()
                 raise UnreachablePoseError(
                     f"probe pose {i} of the path (at {p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f} m) is "
-                    "unreachable within the joint margins without touching the table or patient",
-                    i, p)
+                    "unreachable within the joint margins without touching the table or patient", p)
             if out and np.max(np.abs(q - out[-1])) > self.config.max_joint_step_rad:
                 raise DrakeUsError(
                     f"the joint path would jump (elbow/wrist flip) between poses {i - 1} and {i};"

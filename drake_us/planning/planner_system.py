@@ -133,7 +133,7 @@ class ScanPlanner(LeafSystem):
             new.turned_poses = turned
         try:
             new.plan = PlanScan(self._scenario, poses, self._config,
-                                force_limit_N=self._force_limit_N, ik=self._ik)
+                                force_limit_N=self._force_limit_N, ik=self._Ik())
             new.status, new.message = PlanStatus.PLANNED, ""
             _log.info("t=%.3f s: scan planned: %.1f s along %d poses", context.get_time(),
                       new.plan.scan.duration, len(path))
@@ -156,7 +156,8 @@ class ScanPlanner(LeafSystem):
         return EventStatus.Succeeded()
 
     def _Ik(self):
-        # The planner's own IK (the one PlanScan made when none was given is not kept).
+        # Built on first use (it parses the station's models), then shared by the plan and
+        # an out-of-reach refusal's search.
         if self._ik is None:
             from drake_us.planning.ik import PathIk
 

@@ -61,13 +61,12 @@ def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
     """The smallest horizontal shift (a multiple of ``step_m`` up to ``max_shift_m``) of the
     patient's arm, away from the robot base along the horizontal direction from the base to
     the pose that failed (the one nearest ``failing_p_W``, m; default the pose nearest the
-    base), after which
-    ``samples`` poses spread along the moved path, the failing one among them, are all
-    reachable. ``poses``: list of X_WP (the robot base = W); ``ik``: the planner's PathIk. Each
-    shift is tried on the arm's kinematics first; with ``scenario`` (the planner's) the first
-    that passes is checked again with the arm's clearances from the table and the patient moved
-    by the same shift (a PathIk of ``ShiftedScenario``), and the search goes on if it fails.
-    None when no shift up to ``max_shift_m`` does."""
+    base), after which ``samples`` poses spread along the moved path, the failing one among
+    them, are all reachable. ``poses``: list of X_WP (the robot base = W); ``ik``: the planner's
+    PathIk. Each shift is tried on the robot's kinematics first; with ``scenario`` (the
+    planner's) the first that passes is checked again with the robot's clearances from the
+    table and from the patient moved by the same shift (a PathIk of ``ShiftedScenario``), and
+    the search goes on if it fails. None when no shift up to ``max_shift_m`` does."""
     from drake_us.planning.ik import PathIk
 
     p = np.array([X.translation() for X in poses])

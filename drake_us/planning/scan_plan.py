@@ -131,7 +131,7 @@ def PlanScan(scenario, poses: list[RigidTransform], config: ScanConfig, *,
     q_hover = ik.Solve(X_hover, ik.home)
     if q_hover is None:
         raise UnreachablePoseError("the approach pose above the first path pose is unreachable",
-                                   0, X_hover.translation())
+                                   X_hover.translation())
     q_scan = ik.SolvePath(dense, q_hover)
     Xn = dense[-1]
     zn = Xn.rotation().matrix()[:, 2]
@@ -139,7 +139,7 @@ def PlanScan(scenario, poses: list[RigidTransform], config: ScanConfig, *,
     q_lift = ik.Solve(X_lift, q_scan[-1])
     if q_lift is None:
         raise UnreachablePoseError("the lift-off pose after the last path pose is unreachable",
-                                   len(dense) - 1, X_lift.translation())
+                                   X_lift.translation())
     q_home = ik.home
     approach_line = _JointLine(q_home, q_hover)
     home_line = _JointLine(q_lift, q_home)
