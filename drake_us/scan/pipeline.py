@@ -398,13 +398,9 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
 
     # Tracking and centering.
     checkpoint = Path(c.segmentation_checkpoint) if c.segmentation_checkpoint else ShippedCheckpoint(c.segmentation_model)
-    fallback = (Segmenter.FromCheckpoint(ShippedCheckpoint(c.segmentation_fallback_model),
-                                         model=c.segmentation_fallback_model)
-                if c.segmentation_fallback_model else None)
     segmenter = builder.AddSystem(ArterySegmenter(Segmenter.FromCheckpoint(checkpoint, model=c.segmentation_model),
                                                   period_s=period, offset_s=period / 3,
-                                                  acquire_half_width_px=c.centering.acquire_half_width_m / image.sx,
-                                                  fallback=fallback, asynchronous=True))
+                                                  asynchronous=True))
     builder.Connect(frames["ultrasound.image"], segmenter.GetInputPort("ultrasound.image"))
     builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
     centering = builder.AddSystem(CenteringSystem(c.centering, image.X_PI, image.width_px, image.sx,

@@ -72,18 +72,15 @@ def InitialState() -> np.ndarray:
     return x
 
 
-def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float, *,
-                   acquire_half_width_px: float = math.inf) -> np.ndarray | None:
+def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray | None:
     """The connected component of ``mask`` (H, W) that continues the track at ``previous_uv``
     (px, NaN: no track yet): the one containing it, else the nearest centroid within ``gate_px``;
-    without a track the largest one whose centroid column lies within ``acquire_half_width_px``
-    of the image's centre column. Returns its centroid (u, v) px or None."""
-    found = TrackedComponentMask(mask, previous_uv, gate_px, acquire_half_width_px=acquire_half_width_px)
+    without a track the largest one. Returns its centroid (u, v) px or None."""
+    found = TrackedComponentMask(mask, previous_uv, gate_px)
     return None if found is None else found[1]
 
 
-def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *,
-                         acquire_half_width_px: float = math.inf):
+def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float):
     """``TrackComponent``'s component as (its mask (H, W) bool, its centroid (u, v) px), or None."""
     if mask is None or not mask.any():
         return None
@@ -94,13 +91,7 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *,
     cents = centroids[1:]
     u0, v0 = previous_uv
     if not (math.isfinite(u0) and math.isfinite(v0)):
-        # A new track: during a scan the path and the centring hold the artery near the image's
-        # centre column, so a blob far to the side is another vessel (at the wrist a superficial
-        # vein as bright as the radial artery), not the artery come back.
-        near = np.abs(cents[:, 0] - 0.5 * mask.shape[1]) <= acquire_half_width_px
-        if not near.any():
-            return None
-        k = int(np.argmax(np.where(near, areas, -1)))
+        k = int(np.argmax(areas))
     else:
         ui, vi = int(round(u0)), int(round(v0))
         if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:
@@ -182,8 +173,7 @@ class CenteringLaw:
             return x, ""
         if centroid_uv is None:
             gate_px = c.track_gate_m / self.sx
-            centroid_uv = TrackComponent(mask, (x[TRACK_U], x[TRACK_V]), gate_px,
-                                         acquire_half_width_px=c.acquire_half_width_m / self.sx)
+            centroid_uv = TrackComponent(mask, (x[TRACK_U], x[TRACK_V]), gate_px)
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):
             x[LOST] += 1
             if x[LOST] >= c.max_lost_frames:

@@ -129,11 +129,6 @@ class CenteringConfig:
     max_correction_m: float = 0.015
     # A component must overlap (or lie within this distance of) the previous track to continue it, m.
     track_gate_m: float = 0.004
-    # With no track (at the start, or after a frame without the artery) a new one is taken only
-    # from blobs whose centre lies within this of the image's centre line, m: the registered path
-    # (cross-track <= 5 mm) and the centring keep the artery there, while taking the largest blob
-    # anywhere let a vessel at the image's edge capture the track (V5 at 120 deg, at the wrist).
-    acquire_half_width_m: float = 0.010
 
 
 @dc.dataclass

@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses as dc
 import logging
 
-import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
@@ -78,15 +77,9 @@ class ArterySegmenter(LeafSystem):
     ``asynchronous`` (needs ``ultrasound.timestamp``): each new frame is segmented on a worker
     thread while the simulation runs on; its result comes out one period later (the track still
     goes frame by frame: each frame's network call gets the previous frame's result).
-    ``gate_px`` and ``acquire_half_width_px``: the track's rules (centering.TrackComponent):
-    how far a blob may move between frames and still continue the track, and how far from the
-    image's centre column a new track may start. ``fallback``: a single-frame network (the
-    U-Net) run on a frame where the tracked artery is not found; a component it finds that
-    continues (or starts) the track becomes the output and the next frame's prior.
     """
 
     def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
-                 acquire_half_width_px: float = float("inf"), fallback: Segmenter | None = None,
                  numpy_input: bool = False, offset_s: float = 0.0, asynchronous: bool = False):
         super().__init__()
         self._segmenter = segmenter
@@ -94,8 +87,6 @@ class ArterySegmenter(LeafSystem):
         self._jobs = {}
         self._executor = None
         self._gate_px = gate_px
-        self._acquire_half_width_px = acquire_half_width_px
-        self._fallback = fallback
         model = np.zeros((0, 0), np.uint8) if numpy_input else ImageGrey8U()
         self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
         self._time_port = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
@@ -135,7 +126,7 @@ class ArterySegmenter(LeafSystem):
                 if why == "blank frame":
                     new.mask = np.zeros(_AsArray(self._image_port.Eval(context)).shape, bool)
             else:
-                self._Finish(new, old, *self._segmenter.Step(frame, old.track), frame)
+                self._Finish(new, old, *self._segmenter.Step(frame, old.track))
         self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
@@ -151,31 +142,13 @@ class ArterySegmenter(LeafSystem):
         except DrakeUsError as e:
             return None, str(e)
 
-    def _Finish(self, new: SegmenterState, old: SegmenterState, mask, track, frame) -> None:
+    def _Finish(self, new: SegmenterState, old: SegmenterState, mask, track) -> None:
         new.mask, new.track = mask, track
-        uv = self._Track(mask, old.centroid)
-        if uv is None and self._fallback is not None:
-            # The OF-UNet feeds on its own previous mask: once it has lost the artery, its
-            # attention stays on what it still sees and it rarely finds the artery again (V5 at
-            # 120 deg, the superficial radial artery at the wrist: probability 0.00 in 18 frames
-            # in a row, where the U-Net found it in 14). A single-frame network looks again, and
-            # what it finds re-seeds the prior.
-            mask_fb, _ = self._fallback.Step(frame, None)
-            uv = self._Track(mask_fb, old.centroid)
-            if uv is not None:
-                new.mask = mask_fb
-                if track.frame is not None:
-                    size = track.frame.shape[::-1]
-                    new.track = dc.replace(track, mask=cv2.resize(
-                        mask_fb.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0)
+        uv = TrackComponent(mask, old.centroid, self._gate_px)
         if uv is not None:
             new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
         else:
             new.message = "no artery in the frame"
-
-    def _Track(self, mask, previous_uv):
-        return TrackComponent(mask, previous_uv, self._gate_px,
-                              acquire_half_width_px=self._acquire_half_width_px)
 
     def _Store(self, context, state, old, new) -> None:
         if new.message and new.message != old.message:
@@ -201,7 +174,7 @@ class ArterySegmenter(LeafSystem):
             future = self._jobs.pop(self._Key(t_frame, frame, old.track), None)
             mask, track = future.result() if future is not None else self._segmenter.Step(frame, old.track)
             new.frame_t_s = t_frame
-            self._Finish(new, old, mask, track, frame)
+            self._Finish(new, old, mask, track)
         if stamp > newest and self._image_port.HasValue(context):
             frame, why = self._ReadFrame(context)
             if frame is None:

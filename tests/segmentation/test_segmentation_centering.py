@@ -101,18 +101,3 @@ def test_segmentation_tracked_component_mask():
     assert comp.sum() == 400
     assert TrackedComponentMask(mask, (30.0, 5.0), 3.0) is None
     assert TrackedComponentMask(np.zeros((8, 8), bool), (1.0, 1.0), 3.0) is None
-
-
-def test_a_new_track_starts_near_the_image_centre_not_on_a_vessel_at_its_edge():
-    # V5 at 120 deg near the wrist: the radial artery (centre) fades for a frame while a
-    # superficial vessel at the image's edge stays bright; the largest blob anywhere would take it.
-    mask = np.zeros((64, 64), bool)
-    mask[2:5, 30:34] = True     # the artery, small, under the probe
-    mask[2:8, 56:63] = True     # a bigger vessel at the edge
-    assert np.allclose(TrackComponent(mask, (np.nan, np.nan), 5.0), (59.0, 4.5))
-    assert np.allclose(TrackComponent(mask, (np.nan, np.nan), 5.0, acquire_half_width_px=16.0), (31.5, 3.0))
-    edge_only = mask.copy()
-    edge_only[2:5, 30:34] = False
-    assert TrackComponent(edge_only, (np.nan, np.nan), 5.0, acquire_half_width_px=16.0) is None
-    # a track that exists is continued wherever it has gone
-    assert np.allclose(TrackComponent(edge_only, (58.0, 4.0), 5.0, acquire_half_width_px=16.0), (59.0, 4.5))

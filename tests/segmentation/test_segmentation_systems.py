@@ -9,10 +9,10 @@ from drake_us.segmentation.synthetic import SyntheticSequence
 from drake_us.segmentation.systems import ArterySegmenter
 
 
-def _Run(segmenter, frame, t=0.1, **kwargs):
+def _Run(segmenter, frame, t=0.1):
     b = DiagramBuilder()
     src = b.AddSystem(ConstantValueSource(AbstractValue.Make(frame)))
-    seg = b.AddSystem(ArterySegmenter(segmenter, numpy_input=True, **kwargs))
+    seg = b.AddSystem(ArterySegmenter(segmenter, numpy_input=True))
     b.Connect(src.get_output_port(), seg.GetInputPort("ultrasound.image"))
     sim = Simulator(b.Build())
     sim.AdvanceTo(t)
@@ -42,32 +42,3 @@ def test_segmentation_artery_segmenter_bad_and_blank_frames(tiny_checkpoints):
                   np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), np.float64)):
         mask, c, visible = _Run(seg, frame)
         assert visible == 0.0 and np.all(np.isnan(c))
-
-
-class _Blind:
-    """A tracking network that has lost the artery: nothing found, its prior says so."""
-
-    def Step(self, frame, state=None):
-        from drake_us.segmentation.segmenter import TrackState
-
-        return np.zeros(frame.shape, bool), TrackState(frame=frame[::2, ::2].copy(),
-                                                       mask=np.zeros((frame.shape[0] // 2,) * 2, bool))
-
-
-def test_a_lost_track_is_found_again_by_the_fallback_network_which_reseeds_the_prior():
-    frames, masks = SyntheticSequence(1, size_px=128, radius_px=10, distractor=False)
-    mask, c, visible = _Run(_Blind(), frames[0])
-    assert visible == 0.0
-    mask, c, visible = _Run(_Blind(), frames[0], fallback=_Dark())
-    assert visible == 1.0 and mask.sum() > 0
-    ys, xs = np.nonzero(masks[0])
-    assert np.hypot(c[0] - xs.mean(), c[1] - ys.mean()) < 3.0
-    # the fallback's find becomes the tracking network's next prior (at its input size)
-    b = DiagramBuilder()
-    src = b.AddSystem(ConstantValueSource(AbstractValue.Make(frames[0])))
-    seg = b.AddSystem(ArterySegmenter(_Blind(), numpy_input=True, fallback=_Dark()))
-    b.Connect(src.get_output_port(), seg.GetInputPort("ultrasound.image"))
-    sim = Simulator(b.Build())
-    sim.AdvanceTo(0.1)
-    track = seg.GetMyContextFromRoot(sim.get_context()).get_abstract_state(0).get_value().track
-    assert track.mask.shape == (64, 64) and track.mask.sum() > 0
