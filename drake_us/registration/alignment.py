@@ -317,30 +317,6 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
     return JointPlacement(jT, det, shift, evidence, past["wrist"], past["shoulder"])
 
 
-def _Bend(joints: dict) -> float:
-    """The elbow's bend (rad, 0 = straight arm) between the joint lines."""
-    a = joints["elbow"] - joints["shoulder"]
-    b = joints["wrist"] - joints["elbow"]
-    return float(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0)))
-
-
-def _CoreExclusion(joints_S: dict, joints_T: dict, config: AlignmentConfig) -> float:
-    """How far from the elbow (m) the segment cores start: the span over which the more bent of
-    the two elbows bends (the fillet's tangent length r tan(phi / 2) at the joints' bend phi)
-    plus elbow_exclusion_margin_m, between elbow_exclusion_min_m and elbow_exclusion_m; just
-    elbow_exclusion_m when the margin is 0.
-
-    Beyond that span both segments are straight, so a fixed cut sized for the sharpest elbow
-    throws away, on a less bent arm, the part next to the elbow whose axis and centre matter
-    most for the path there (the brachial artery turns from the flank onto the top of the arm
-    just above the elbow, where a small yaw or offset of the upper arm's map shows most)."""
-    if config.elbow_exclusion_margin_m <= 0:
-        return config.elbow_exclusion_m
-    phi = max(_Bend(joints_S), _Bend(joints_T))
-    x = config.elbow_bend_radius_m * np.tan(0.5 * phi) + config.elbow_exclusion_margin_m
-    return float(np.clip(x, config.elbow_exclusion_min_m, config.elbow_exclusion_m))
-
-
 def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: dict,
                   config: AlignmentConfig, *, n_T: np.ndarray | None = None
                   ) -> dict[str, SegmentAlignment]:
@@ -357,7 +333,6 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
     """
     lab_S = SegmentLabels(p_S, joints_S)
     lab_T = SegmentLabels(p_T, joints_T)
-    x_core = _CoreExclusion(joints_S, joints_T, config)
     geo = {}
     for k, seg in enumerate(SEGMENTS):
         prox, dist = _SEGMENT_JOINTS[seg]
@@ -370,8 +345,8 @@ def AlignSegments(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joints_T: di
         # Axes and centroids from the segment's part away from the elbow (where the bent target
         # and the straight source differ), on a coarse voxel grid so that the sampling density
         # of either cloud does not tilt the axes.
-        s_core = _Core(s_pts, joints_S, seg, config, x_core)
-        t_core = _Core(t_pts, joints_T, seg, config, x_core)
+        s_core = _Core(s_pts, joints_S, seg, config)
+        t_core = _Core(t_pts, joints_T, seg, config)
         F_S = _SurfaceAxes(s_core, joints_S[prox], joints_S[dist])
         F_T = _SurfaceAxes(t_core, joints_T[prox], joints_T[dist])
         c_S = 0.5 * (joints_S[prox] + joints_S[dist])

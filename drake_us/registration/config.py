@@ -79,15 +79,6 @@ class AlignmentConfig:
     # to the elbow along the segment's axis (a perpendicular cut), where a bent arm and the
     # straight atlas differ most.
     elbow_exclusion_m: float = 0.06
-    # ... or, with a margin > 0, only as far as the elbow bends: the fillet's tangent length
-    # (elbow_bend_radius_m tan(bend / 2), at the more bent of the two arms' joints) plus this
-    # margin (the detected bend and joints are off by a few degrees and millimetres), never less
-    # than elbow_exclusion_min_m nor more than elbow_exclusion_m. Past that span the segments
-    # are straight; the fixed 6 cm (the span at 120 deg plus margin) dropped the upper arm's
-    # part next to the elbow on less bent arms, and the path's cross-track error peaked there
-    # (mean of the 36 camera cases' max 4.50 -> 4.26 mm, worst 6.56 -> 5.56 mm).
-    elbow_exclusion_margin_m: float = 0.02
-    elbow_exclusion_min_m: float = 0.03
     # ... and are computed on a voxel grid of this size (m), so that how densely either cloud is
     # sampled where does not tilt the axes.
     axes_voxel_m: float = 0.005

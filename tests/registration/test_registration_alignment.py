@@ -66,26 +66,3 @@ def test_elbow_slide_is_recovered_from_the_surface(aligned):
     after = _ElbowAlongAxis(back, jS, d, elbow_true)
     for seg in ("upperarm", "forearm"):
         assert abs(after[seg]) < 5e-3, (seg, before[seg], after[seg])
-
-
-def test_segment_cores_start_where_the_elbow_stops_bending():
-    from drake_us.registration.alignment import _CoreExclusion
-
-    c = RegistrationConfig().alignment
-    straight = {"shoulder": np.zeros(3), "elbow": np.array([0.3, 0.0, 0.0]),
-                "wrist": np.array([0.55, 0.0, 0.0])}
-
-    def Bent(deg):  # elbow angle deg (180 = straight), bent in the table plane
-        phi = np.deg2rad(180.0 - deg)
-        return dict(straight, wrist=straight["elbow"] + 0.25 * np.array(
-            [np.cos(phi), np.sin(phi), 0.0]))
-
-    # Straight arms: the fillet spans nothing, the floor holds.
-    assert _CoreExclusion(straight, straight, c) == pytest.approx(c.elbow_exclusion_min_m)
-    # 140 deg: the fillet's tangent length plus the margin.
-    t = c.elbow_bend_radius_m * np.tan(np.deg2rad(20.0)) + c.elbow_exclusion_margin_m
-    assert _CoreExclusion(straight, Bent(140.0), c) == pytest.approx(t)
-    # A sharp elbow (either arm) is capped at elbow_exclusion_m; margin 0 = the fixed cut.
-    assert _CoreExclusion(Bent(90.0), straight, c) == pytest.approx(c.elbow_exclusion_m)
-    c0 = dataclasses.replace(c, elbow_exclusion_margin_m=0.0)
-    assert _CoreExclusion(straight, Bent(160.0), c0) == pytest.approx(c.elbow_exclusion_m)
