@@ -84,11 +84,13 @@ def BuildDeformationGraph(p: np.ndarray, config: NonRigidConfig) -> DeformationG
             break
         i = int(order[pos])
         nodes.append(i)
-        d = dijkstra(G, directed=False, indices=i, limit=R)
+        # G is symmetric (_KnnGraph), so the directed search is the undirected one; undirected,
+        # scipy transposes the whole graph on every call (about 300 calls per registration).
+        d = dijkstra(G, directed=True, indices=i, limit=R)
         covered |= d < R
         covered[i] = True
     nodes = np.asarray(nodes, dtype=np.int64)
-    D = dijkstra(G, directed=False, indices=nodes, limit=Rw)  # (n, N), inf beyond Rw
+    D = dijkstra(G, directed=True, indices=nodes, limit=Rw)  # (n, N), inf beyond Rw
     jj, ii = np.nonzero(np.isfinite(D))
     w = (1.0 - (D[jj, ii] / Rw) ** 2) ** 3
     w = np.maximum(w, 1e-8)
