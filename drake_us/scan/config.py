@@ -126,6 +126,9 @@ class ScanPipelineConfig:
     segmentation_model: str = "ofunet"
     # A checkpoint instead of the shipped weights ("" = shipped).
     segmentation_checkpoint: str = ""
+    # Shipped single-frame network that looks again where the tracking network lost the artery
+    # (unet, or "" for none); what it finds re-seeds the OF-UNet's prior (segmenter.TrackFrame).
+    segmentation_fallback_model: str = "unet"
     # The registered probe poses' beams are turned back toward straight down, within their image
     # plane, to at most this tilt before planning (planning.path.LimitBeamTilt), deg: where the
     # paper's rule aims the beam at the arm's flank (the brachial artery high on the upper arm)

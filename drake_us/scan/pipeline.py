@@ -279,7 +279,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     from drake_us.registration.system import RegistrationSystem
     from drake_us.robot.model import MakeRobotModel
     from drake_us.segmentation.checkpoint import ShippedCheckpoint
-    from drake_us.segmentation.segmenter import Segmenter
+    from drake_us.segmentation.segmenter import Segmenter, TrackRules
     from drake_us.segmentation.systems import ArterySegmenter, CenteringSystem
     from drake_us.station import MakeScanStation
 
@@ -398,9 +398,13 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
 
     # Tracking and centering.
     checkpoint = Path(c.segmentation_checkpoint) if c.segmentation_checkpoint else ShippedCheckpoint(c.segmentation_model)
+    fallback = (Segmenter.FromCheckpoint(ShippedCheckpoint(c.segmentation_fallback_model),
+                                         model=c.segmentation_fallback_model)
+                if c.segmentation_fallback_model else None)
+    rules = TrackRules(gate_px=c.centering.track_gate_m / image.sx, leash_px=c.centering.plan_leash_m / image.sx)
     segmenter = builder.AddSystem(ArterySegmenter(Segmenter.FromCheckpoint(checkpoint, model=c.segmentation_model),
-                                                  period_s=period, offset_s=period / 3,
-                                                  asynchronous=True))
+                                                  period_s=period, offset_s=period / 3, rules=rules,
+                                                  fallback=fallback, asynchronous=True))
     builder.Connect(frames["ultrasound.image"], segmenter.GetInputPort("ultrasound.image"))
     builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
     centering = builder.AddSystem(CenteringSystem(c.centering, image.X_PI, image.width_px, image.sx,
@@ -409,6 +413,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     builder.Connect(segmenter.GetOutputPort("centroid"), centering.GetInputPort("centroid"))
     builder.Connect(segmenter.GetOutputPort("visible"), centering.GetInputPort("visible"))
     builder.Connect(source.GetOutputPort("phase"), centering.GetInputPort("phase"))
+    builder.Connect(centering.GetOutputPort("expected_column"), segmenter.GetInputPort("expected_column"))
     # Stop: a lost artery (the centering's), a patient who moved (the monitor's) or a request
     # from outside (Ctrl-C, an operator). A dry run images air: the centering runs and is
     # recorded but steers nothing.

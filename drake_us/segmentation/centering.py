@@ -72,16 +72,27 @@ def InitialState() -> np.ndarray:
     return x
 
 
-def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray | None:
-    """The connected component of ``mask`` (H, W) that continues the track at ``previous_uv``
-    (px, NaN: no track yet): the one containing it, else the nearest centroid within ``gate_px``;
-    without a track the largest one. Returns its centroid (u, v) px or None."""
-    found = TrackedComponentMask(mask, previous_uv, gate_px)
+def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
+                   leash_px: float = math.inf) -> np.ndarray | None:
+    """The centroid (u, v) px of ``TrackedComponentMask``'s component, or None."""
+    found = TrackedComponentMask(mask, previous_uv, gate_px, expected_u=expected_u, leash_px=leash_px)
     return None if found is None else found[1]
 
 
-def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float):
-    """``TrackComponent``'s component as (its mask (H, W) bool, its centroid (u, v) px), or None."""
+def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
+                         leash_px: float = math.inf):
+    """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
+    (H, W) bool, its centroid (u, v) px), or None.
+
+    With a track at ``previous_uv`` (px; NaN: none) it is the component containing that point,
+    else the one whose centroid is nearest within ``gate_px``. ``expected_u`` (px; NaN: unknown)
+    is the column where the plan puts the artery (the path without the centring's correction:
+    ``CenteringLaw.ExpectedColumn``). The registered path lies within a few millimetres of the
+    artery, so a component more than ``leash_px`` from that column is another vessel: it neither
+    continues a track (at the elbow the track can slide onto the branch the plan does not follow)
+    nor starts one. Without a track the new one is the component nearest ``expected_u``; without
+    ``expected_u`` (segmenting a recorded sweep, no plan) the largest.
+    """
     if mask is None or not mask.any():
         return None
     n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
@@ -89,9 +100,16 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float):
         return None
     areas = stats[1:, cv2.CC_STAT_AREA]
     cents = centroids[1:]
+    planned = math.isfinite(expected_u)
+    allowed = np.abs(cents[:, 0] - expected_u) <= leash_px if planned else np.ones(len(cents), bool)
     u0, v0 = previous_uv
     if not (math.isfinite(u0) and math.isfinite(v0)):
-        k = int(np.argmax(areas))
+        if not allowed.any():
+            return None
+        if planned:
+            k = int(np.argmin(np.where(allowed, np.abs(cents[:, 0] - expected_u), np.inf)))
+        else:
+            k = int(np.argmax(areas))
     else:
         ui, vi = int(round(u0)), int(round(v0))
         if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:
@@ -101,6 +119,8 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float):
             k = int(np.argmin(d))
             if d[k] > gate_px:
                 return None
+        if not allowed[k]:
+            return None
     return labels == k + 1, cents[k]
 
 
@@ -131,6 +151,13 @@ class CenteringLaw:
         """(2,) lateral error of the probe along +x, +y of P, m, for the artery at column u."""
         e_I = np.array([((u_px + 0.5) - self.width / 2.0) * self.sx, 0.0, 0.0])
         return (self.R_PI @ e_I)[:2]
+
+    def ExpectedColumn(self, x: np.ndarray) -> float:
+        """The image column, px, where the path without the correction puts the artery, for the
+        state x: the probe runs the blend's offset beside the plan, so the plan (within a few mm
+        of the artery) lies that offset the other way."""
+        a = self.R_PI[:2, 0] * self.sx  # offset in P per image column, m/px
+        return self.width / 2.0 - 0.5 - float(a @ x[BLEND_P]) / float(a @ a)
 
     def _ReplayBlend(self, x: np.ndarray, t: float) -> None:
         """Advances the replayed blend from the previous update to t toward the held output."""

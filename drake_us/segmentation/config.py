@@ -129,6 +129,11 @@ class CenteringConfig:
     max_correction_m: float = 0.015
     # A component must overlap (or lie within this distance of) the previous track to continue it, m.
     track_gate_m: float = 0.004
+    # The tracked artery must lie within this of where the plan puts it (the image column of the
+    # path without the correction), m: the registered path runs within ~5 mm of the artery, so a
+    # blob farther off is another vessel (a superficial vein at the wrist's edge, the branch the
+    # plan does not follow at the elbow) and neither starts nor continues the track.
+    plan_leash_m: float = 0.008
 
 
 @dc.dataclass

@@ -4,18 +4,21 @@ the ArterySegmenter system.
 :func:`SegmentFrame` takes one frame and the previous :class:`TrackState` and returns the mask and
 the next state; the OF-UNet feeds on its own previous output (warped by the flow, Eq. 1), the
 U-Net ignores it. The network runs at ``input_size_px`` and its probabilities are resampled back
-to the frame's size.
+to the frame's size. :func:`TrackFrame` adds the choice of the tracked artery among the mask's
+blobs and a second look by a single-frame network where the tracking network lost it.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
+import math
 
 import cv2
 import numpy as np
 import torch
 
 from drake_us.errors import DrakeUsError
+from drake_us.segmentation.centering import TrackedComponentMask
 from drake_us.segmentation.config import FlowConfig, NetworkConfig
 from drake_us.segmentation.flow import MakeFlow, OpticalFlow, WarpMask
 from drake_us.segmentation.networks import OFUNet, UNet
@@ -102,3 +105,41 @@ class Segmenter:
             mask, state = self.Step(frame, state)
             out.append(mask)
         return out
+
+
+@dc.dataclass(frozen=True)
+class TrackRules:
+    """How the tracked artery is told from the mask's other blobs (centering.TrackedComponentMask):
+    how far, px, its centroid may move between frames and still continue the track, and how far
+    from the plan's column it may lie."""
+
+    gate_px: float = 30.0
+    leash_px: float = math.inf
+
+
+def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
+               expected_u: float = math.nan, rules: TrackRules = TrackRules(),
+               fallback: Segmenter | None = None):
+    """One frame of tracking: (mask (H, W) bool, next TrackState, centroid (u, v) px of the tracked
+    artery or None).
+
+    ``previous_uv``: the track's centroid in the previous frame, px (NaN: none); ``expected_u``:
+    the column where the plan puts the artery, px (NaN: no plan). ``fallback``: a single-frame
+    network that looks again where the tracking network's mask holds no tracked artery. The
+    OF-UNet feeds on its own previous mask: once it has lost the artery its attention stays on
+    what it still sees and it rarely finds it again (V5 at 120 deg, the radial artery 1.2 mm under
+    the skin at the wrist: probability 0.00 in 18 frames in a row, where the U-Net found it in 14).
+    What the fallback finds is the output, and its tracked component alone re-seeds the prior.
+    """
+    mask, nxt = segmenter.Step(frame, track)
+    found = TrackedComponentMask(mask, previous_uv, rules.gate_px, expected_u=expected_u, leash_px=rules.leash_px)
+    if found is None and fallback is not None:
+        mask_fb, _ = fallback.Step(frame, None)
+        found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, expected_u=expected_u,
+                                     leash_px=rules.leash_px)
+        if found is not None:
+            mask = mask_fb
+            small = cv2.resize(found[0].astype(np.uint8), (segmenter.size, segmenter.size),
+                               interpolation=cv2.INTER_NEAREST) > 0
+            nxt = dc.replace(nxt, mask=small)
+    return mask, nxt, (None if found is None else np.asarray(found[1], float))

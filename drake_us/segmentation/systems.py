@@ -14,9 +14,9 @@ from pydrake.systems.sensors import ImageGrey8U
 from drake_us.errors import DrakeUsError
 from drake_us.planning.blending import BlendingConfig
 from drake_us.segmentation import centering as law
-from drake_us.segmentation.centering import CenteringLaw, TrackComponent
+from drake_us.segmentation.centering import CenteringLaw
 from drake_us.segmentation.config import CenteringConfig
-from drake_us.segmentation.segmenter import Segmenter, TrackState
+from drake_us.segmentation.segmenter import Segmenter, TrackFrame, TrackRules, TrackState
 
 _log = logging.getLogger(__name__)
 
@@ -58,6 +58,7 @@ class ArterySegmenter(LeafSystem):
         input_ports:
         - ultrasound.image
         - ultrasound.timestamp (optional)
+        - expected_column (optional)
         output_ports:
         - mask
         - centroid
@@ -77,19 +78,26 @@ class ArterySegmenter(LeafSystem):
     ``asynchronous`` (needs ``ultrasound.timestamp``): each new frame is segmented on a worker
     thread while the simulation runs on; its result comes out one period later (the track still
     goes frame by frame: each frame's network call gets the previous frame's result).
+    ``expected_column``: (1,) the column, px, where the plan puts the artery (the centering's
+    output of that name; NaN or unconnected: no plan), which with ``rules`` tells the tracked
+    artery from other vessels (segmenter.TrackFrame). ``fallback``: a single-frame network that
+    looks again at a frame where the tracked artery was not found.
     """
 
-    def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, gate_px: float = 30.0,
-                 numpy_input: bool = False, offset_s: float = 0.0, asynchronous: bool = False):
+    def __init__(self, segmenter: Segmenter, *, period_s: float = 1 / 30, rules: TrackRules = TrackRules(),
+                 fallback: Segmenter | None = None, numpy_input: bool = False, offset_s: float = 0.0,
+                 asynchronous: bool = False):
         super().__init__()
         self._segmenter = segmenter
         self._async = asynchronous
         self._jobs = {}
         self._executor = None
-        self._gate_px = gate_px
+        self._rules = rules
+        self._fallback = fallback
         model = np.zeros((0, 0), np.uint8) if numpy_input else ImageGrey8U()
         self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
         self._time_port = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
+        self._expected_port = self.DeclareVectorInputPort("expected_column", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(SegmenterState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._Segment)
         ticket = {self.abstract_state_ticket(self._state_index)}
@@ -126,7 +134,7 @@ class ArterySegmenter(LeafSystem):
                 if why == "blank frame":
                     new.mask = np.zeros(_AsArray(self._image_port.Eval(context)).shape, bool)
             else:
-                self._Finish(new, old, *self._segmenter.Step(frame, old.track))
+                self._Finish(new, *self._Track(frame, old.track, old.centroid, self._Expected(context)))
         self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
@@ -142,9 +150,15 @@ class ArterySegmenter(LeafSystem):
         except DrakeUsError as e:
             return None, str(e)
 
-    def _Finish(self, new: SegmenterState, old: SegmenterState, mask, track) -> None:
+    def _Expected(self, context) -> float:
+        return float(self._expected_port.Eval(context)[0]) if self._expected_port.HasValue(context) else np.nan
+
+    def _Track(self, frame, track, previous_uv, expected_u):
+        return TrackFrame(self._segmenter, frame, track, previous_uv, expected_u=expected_u, rules=self._rules,
+                          fallback=self._fallback)
+
+    def _Finish(self, new: SegmenterState, mask, track, uv) -> None:
         new.mask, new.track = mask, track
-        uv = TrackComponent(mask, old.centroid, self._gate_px)
         if uv is not None:
             new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
         else:
@@ -156,9 +170,11 @@ class ArterySegmenter(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(new)
 
     @staticmethod
-    def _Key(stamp, frame, track) -> tuple:
+    def _Key(stamp, frame, track, previous_uv, expected_u) -> tuple:
         prior = track.frame.tobytes() if track is not None and track.frame is not None else b""
-        return (stamp, hash(frame.tobytes()), hash(prior))
+        # As bytes: NaN (no track, no plan) never equals itself as a float.
+        where = np.append(np.asarray(previous_uv, float), float(expected_u)).tobytes()
+        return (stamp, hash(frame.tobytes()), hash(prior), where)
 
     def _SegmentAsync(self, context, state, old: SegmenterState, stamp):
         if stamp is None:
@@ -170,11 +186,12 @@ class ArterySegmenter(LeafSystem):
                              frame_t_s=old.frame_t_s, message=old.message)
         if old.pending is not None:
             # The frame sent to the worker last period: its result becomes the outputs.
-            t_frame, frame = old.pending
-            future = self._jobs.pop(self._Key(t_frame, frame, old.track), None)
-            mask, track = future.result() if future is not None else self._segmenter.Step(frame, old.track)
+            t_frame, frame, previous_uv, expected_u = old.pending
+            future = self._jobs.pop(self._Key(t_frame, frame, old.track, previous_uv, expected_u), None)
+            result = (future.result() if future is not None
+                      else self._Track(frame, old.track, previous_uv, expected_u))
             new.frame_t_s = t_frame
-            self._Finish(new, old, mask, track)
+            self._Finish(new, *result)
         if stamp > newest and self._image_port.HasValue(context):
             frame, why = self._ReadFrame(context)
             if frame is None:
@@ -188,9 +205,12 @@ class ArterySegmenter(LeafSystem):
                     from concurrent.futures import ThreadPoolExecutor
 
                     self._executor = ThreadPoolExecutor(1, thread_name_prefix="segmenter")
-                self._jobs = {self._Key(stamp, frame, new.track):
-                              self._executor.submit(self._segmenter.Step, frame, new.track)}
-                new.pending = (stamp, frame)
+                # The track as it stands after the previous frame's result, and the plan's column
+                # now, go with the frame.
+                previous_uv, expected_u = new.centroid.copy(), self._Expected(context)
+                self._jobs = {self._Key(stamp, frame, new.track, previous_uv, expected_u):
+                              self._executor.submit(self._Track, frame, new.track, previous_uv, expected_u)}
+                new.pending = (stamp, frame, previous_uv, expected_u)
         self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
@@ -217,12 +237,15 @@ class CenteringSystem(LeafSystem):
         output_ports:
         - lateral_correction
         - stop
+        - expected_column
 
     ``centroid`` (2,) px and ``visible`` (1,) from the ArterySegmenter; ``phase`` (1,) the
     trajectory source's phase (corrections only while it is ``scan``; unconnected: always).
     ``lateral_correction``: (2,) offset along +x, +y of the probe, m, for the scan diagram's
     input of that name. ``stop``: (1,) 1 once ``max_lost_frames`` frames in a row had no artery
-    (the reason is logged). Updated once per ``period_s``; everything lives in discrete state.
+    (the reason is logged). ``expected_column``: (1,) the image column, px, where the path without
+    the correction puts the artery (for the ArterySegmenter's input of that name). Updated once
+    per ``period_s``; everything lives in discrete state.
     """
 
     def __init__(self, config: CenteringConfig, X_PI, image_width_px: int, pixel_spacing_x_m: float, *,
@@ -245,6 +268,9 @@ class CenteringSystem(LeafSystem):
             "lateral_correction", 2, self._CalcCorrection, prerequisites_of_calc={self.xd_ticket()})
         self._stop_port = self.DeclareVectorOutputPort("stop", 1, self._CalcStop,
                                                        prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "expected_column", 1, lambda c, o: o.SetAtIndex(0, self._law.ExpectedColumn(
+                c.get_discrete_state(self._state_index).get_value())), prerequisites_of_calc={self.xd_ticket()})
 
     def _Update(self, context, discrete_state):
         x = context.get_discrete_state(self._state_index).get_value()

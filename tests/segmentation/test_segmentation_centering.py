@@ -101,3 +101,35 @@ def test_segmentation_tracked_component_mask():
     assert comp.sum() == 400
     assert TrackedComponentMask(mask, (30.0, 5.0), 3.0) is None
     assert TrackedComponentMask(np.zeros((8, 8), bool), (1.0, 1.0), 3.0) is None
+
+
+def test_segmentation_track_follows_the_plan_not_the_biggest_blob():
+    from drake_us.segmentation.centering import TrackedComponentMask
+
+    # A superficial vein at the image's edge, bigger than the artery near the plan's column.
+    mask = np.zeros((64, 64), bool)
+    mask[30:34, 28:32] = True   # the artery, centroid column 29.5
+    mask[5:25, 50:63] = True    # the vein, centroid column 56
+    comp, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, expected_u=33.0, leash_px=10.0)
+    assert comp.sum() == 16 and np.isclose(uv[0], 29.5)
+    # nothing within the leash: no track, rather than the vein
+    assert TrackedComponentMask(mask, (np.nan, np.nan), 5.0, expected_u=10.0, leash_px=10.0) is None
+    # a track that slid onto the vein (another branch) is dropped once it leaves the leash
+    assert TrackedComponentMask(mask, (56.0, 15.0), 5.0, expected_u=33.0, leash_px=10.0) is None
+    comp, _ = TrackedComponentMask(mask, (56.0, 15.0), 5.0, expected_u=50.0, leash_px=10.0)
+    assert comp.sum() == 260
+    # of two blobs within the leash, the one nearest the plan starts the track
+    mask[30:34, 38:42] = True   # centroid column 39.5
+    _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, expected_u=37.0, leash_px=10.0)
+    assert np.isclose(uv[0], 39.5)
+
+
+def test_segmentation_expected_column_is_the_plan_seen_from_the_probe():
+    cl = CenteringLaw(CenteringConfig(), X_PI.rotation().matrix(), W, SX)
+    x = law.InitialState()
+    assert np.isclose(cl.ExpectedColumn(x), W / 2 - 0.5)
+    # The probe runs 3 mm beside the plan: the plan, and the artery under it, is 3 mm the other way.
+    x[law.BLEND_P] = cl.ErrorInProbe(W / 2 - 0.5 + 20)
+    u = cl.ExpectedColumn(x)
+    assert np.isclose(u, W / 2 - 0.5 - 20)
+    assert np.allclose(cl.ErrorInProbe(u), -x[law.BLEND_P])

@@ -42,3 +42,56 @@ def test_segmentation_artery_segmenter_bad_and_blank_frames(tiny_checkpoints):
                   np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), np.float64)):
         mask, c, visible = _Run(seg, frame)
         assert visible == 0.0 and np.all(np.isnan(c))
+
+
+class _Fixed:
+    """A stand-in network whose mask is given (the same for every frame)."""
+
+    def __init__(self, mask, size=32):
+        self.mask, self.size = mask, size
+
+    def Step(self, frame, state=None):
+        from drake_us.segmentation.segmenter import TrackState
+
+        return self.mask.copy(), TrackState(frame=np.zeros((self.size, self.size), np.uint8),
+                                            mask=np.zeros((self.size, self.size), bool))
+
+
+def test_segmentation_fallback_looks_again_and_reseeds_the_prior():
+    from drake_us.segmentation.segmenter import TrackFrame, TrackRules
+
+    frame = np.full((64, 64), 100, np.uint8)
+    found = np.zeros((64, 64), bool)
+    found[30:36, 30:36] = True   # the artery
+    found[2:20, 56:64] = True    # a vein at the edge
+    rules = TrackRules(gate_px=8.0, leash_px=12.0)
+    lost = _Fixed(np.zeros((64, 64), bool))
+    # without a fallback the lost artery stays lost
+    mask, track, uv = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules)
+    assert uv is None and not mask.any()
+    mask, track, uv = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules,
+                                 fallback=_Fixed(found))
+    assert np.allclose(uv, (32.5, 32.5)) and mask.sum() == found.sum()
+    # the prior is the tracked artery alone, at the network's size, not the vein
+    assert track.mask.shape == (32, 32) and track.mask[16, 16] and not track.mask[:10, 28:].any()
+
+
+def test_segmentation_artery_segmenter_takes_the_plan_column():
+    mask = np.zeros((64, 64), bool)
+    mask[30:34, 28:32] = True   # near the plan
+    mask[5:25, 50:63] = True    # bigger, at the edge
+    from drake_us.segmentation.segmenter import TrackRules
+
+    b = DiagramBuilder()
+    frame = np.random.default_rng(0).integers(0, 255, (64, 64)).astype(np.uint8)  # not blank
+    src = b.AddSystem(ConstantValueSource(AbstractValue.Make(frame)))
+    seg = b.AddSystem(ArterySegmenter(_Fixed(mask), numpy_input=True, rules=TrackRules(gate_px=5, leash_px=10)))
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    col = b.AddSystem(ConstantVectorSource([33.0]))
+    b.Connect(src.get_output_port(), seg.GetInputPort("ultrasound.image"))
+    b.Connect(col.get_output_port(), seg.GetInputPort("expected_column"))
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(0.1)
+    c = seg.GetOutputPort("centroid").Eval(seg.GetMyContextFromRoot(sim.get_context()))
+    assert np.isclose(c[0], 29.5)
