@@ -123,8 +123,12 @@ class CenteringConfig:
     image_latency_frames: int = 2
     # Offsets of the artery from the image centre below this are not corrected (no dithering), m.
     dead_band_m: float = 0.0003
-    # Frames in a row without the artery that stop the scan.
-    max_lost_frames: int = 15
+    # Frames in a row without the artery that stop the scan. The path is held meanwhile (the plan
+    # runs within ~5 mm of the artery, and the plan's leash keeps other vessels from taking the
+    # track), so the limit bounds the open-loop stretch: 30 frames = 1 s = 10 mm at the default
+    # scan speed. 15 stopped V5 at 120 deg 0.5 s before its end, where the radial artery runs
+    # 0.9 mm under the skin and neither network saw it for 20 frames.
+    max_lost_frames: int = 30
     # Largest total lateral correction, m (beyond it the correction is clipped).
     max_correction_m: float = 0.015
     # A component must overlap (or lie within this distance of) the previous track to continue it, m.
