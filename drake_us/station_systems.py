@@ -96,7 +96,12 @@ class ProbeWrenchFromContact(LeafSystem):
         )
         self._query_input = self.DeclareAbstractInputPort(
             "query_object", scene_graph.get_query_output_port().Allocate())
-        self._wrench_port = self.DeclareVectorOutputPort("wrench", 6, self._CalcWrench)
+        # Only the two inputs: by default a Python output depends on time and all state too, and
+        # the tick log (a publish event, after the clock has moved) would sum the contacts a
+        # second time every tick. SceneGraph's query port already depends on the poses it is fed.
+        self._wrench_port = self.DeclareVectorOutputPort(
+            "wrench", 6, self._CalcWrench,
+            prerequisites_of_calc={self._contact_port.ticket(), self._query_input.ticket()})
 
     def get_contact_results_input_port(self):
         return self._contact_port
