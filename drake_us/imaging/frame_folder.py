@@ -24,6 +24,7 @@ position of sample [0, 0] in I).
 # No `from __future__ import annotations`: dataclass field types stay real types.
 import csv
 import dataclasses
+import io
 import json
 import math
 import typing
@@ -39,6 +40,16 @@ from drake_us.errors import DrakeUsError
 from drake_us.planning.path import PosesFromArray, PosesToArray
 
 FRAMES_CSV_HEADER = ("index", "t", "x", "y", "z", "qw", "qx", "qy", "qz")
+
+
+def _CsvLine(fields) -> str:
+    """One row as csv.writer writes it (its quoting and line terminator)."""
+    buffer = io.StringIO()
+    csv.writer(buffer).writerow(fields)
+    return buffer.getvalue()
+
+
+_CSV_HEADER_LINE = _CsvLine(FRAMES_CSV_HEADER)
 FRAME_NAME_DIGITS = 6
 
 
@@ -88,6 +99,9 @@ class FrameFolderWriter:
         SaveCalibration(self.out_dir / "X_PI.yaml", Calibration(
             X=X_PI, parent="P", child="I", method="copied from the station's image calibration"))
         self._rows: list[list] = []
+        # Each row's frames.csv line, formatted once: the file is rewritten whole at every flush,
+        # and formatting every row again each time grew quadratically over a long scan.
+        self._csv_lines: list[str] = []
         self._flush_every = max(1, int(flush_every))
 
     @property
@@ -118,9 +132,11 @@ class FrameFolderWriter:
                 raise DrakeUsError(f"a {folder} image must be {shape}, got {image.shape}.")
             (self.out_dir / folder).mkdir(exist_ok=True)
             if folder != "vessel_ids":
-                image = np.where(image > 0, 255, 0)
+                image = np.where(image > 0, np.uint8(255), np.uint8(0))
             cv2.imwrite(str(self.out_dir / folder / name), image.astype(np.uint8))
-        self._rows.append([index, float(t), *PosesToArray([X_BP])[0]])
+        row = [index, float(t), *PosesToArray([X_BP])[0]]
+        self._rows.append(row)
+        self._csv_lines.append(_CsvLine([row[0]] + [f"{v:.9g}" for v in row[1:]]))
         if len(self._rows) % self._flush_every == 0:
             self._WriteCsv()
         return index
@@ -140,15 +156,13 @@ class FrameFolderWriter:
         if mask.shape != shape:
             raise DrakeUsError(f"a masks image must be {shape}, got {mask.shape}.")
         (self.out_dir / "masks").mkdir(exist_ok=True)
-        cv2.imwrite(str(self.out_dir / "masks" / FrameName(index)), np.where(mask > 0, 255, 0).astype(np.uint8))
+        cv2.imwrite(str(self.out_dir / "masks" / FrameName(index)), np.where(mask > 0, np.uint8(255), np.uint8(0)))
 
     def _WriteCsv(self) -> None:
         tmp = self.out_dir / "frames.csv.tmp"
         with open(tmp, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(FRAMES_CSV_HEADER)
-            for r in self._rows:
-                w.writerow([r[0]] + [f"{v:.9g}" for v in r[1:]])
+            f.write(_CSV_HEADER_LINE)
+            f.writelines(self._csv_lines)
         tmp.replace(self.out_dir / "frames.csv")
 
     def Close(self) -> Path:
