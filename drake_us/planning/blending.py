@@ -11,6 +11,7 @@ keeps (position, velocity, acceleration) in its Context and passes them in.
 
 import atexit
 import dataclasses
+import math
 import weakref
 
 import numpy as np
@@ -71,16 +72,18 @@ class CorrectionBlender:
         A non-finite target is ignored (the offset keeps heading to where it was going: zero
         velocity target at the current position), so a corrupt correction never moves the probe.
         """
+        # Plain-float lists throughout: the trajectory source calls this every control tick while
+        # a correction blends in, and numpy's reductions and clip on 2-vectors cost more than
+        # ruckig's own step.
         limit = self._config.max_offset_m
-        target = np.asarray(target, dtype=float)
-        if not np.all(np.isfinite(target)):
-            target = np.asarray(position, dtype=float)
-        target = np.clip(target, -limit, limit)
+        goal = np.asarray(target, dtype=float).tolist()
+        if not all(map(math.isfinite, goal)):
+            goal = np.asarray(position, dtype=float).tolist()
         inp = self._input
-        inp.current_position = list(position)
-        inp.current_velocity = list(velocity)
-        inp.current_acceleration = list(acceleration)
-        inp.target_position = list(target)
+        inp.current_position = np.asarray(position, dtype=float).tolist()
+        inp.current_velocity = np.asarray(velocity, dtype=float).tolist()
+        inp.current_acceleration = np.asarray(acceleration, dtype=float).tolist()
+        inp.target_position = [min(max(g, -limit), limit) for g in goal]
         result = self._otg.update(inp, self._output)
         if result not in (Result.Working, Result.Finished):
             # Should not happen with valid limits; hold still rather than guess.
