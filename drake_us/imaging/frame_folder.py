@@ -88,9 +88,14 @@ class FrameFolderWriter:
 
     ``frames.csv`` is rewritten after every ``flush_every`` frames too, so a scan stopped midway
     (Ctrl-C, a fault) leaves a readable folder of the frames recorded so far.
+
+    ``background``: the PNG files are encoded and written on one worker thread, in the order they
+    were asked for (OpenCV releases the GIL meanwhile), so a caller on a simulation's thread does
+    not wait for them; every ``frames.csv`` waits for the images it lists, and ``Close()`` for all.
     """
 
-    def __init__(self, out_dir, geometry: ImageGeometry, X_PI: RigidTransform, *, flush_every: int = 30):
+    def __init__(self, out_dir, geometry: ImageGeometry, X_PI: RigidTransform, *, flush_every: int = 30,
+                 background: bool = False):
         geometry.Validate()
         self.out_dir = Path(out_dir)
         self.geometry = geometry
@@ -103,6 +108,12 @@ class FrameFolderWriter:
         # and formatting every row again each time grew quadratically over a long scan.
         self._csv_lines: list[str] = []
         self._flush_every = max(1, int(flush_every))
+        self._executor = None
+        self._pending = []
+        if background:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="frame_folder")
 
     @property
     def count(self) -> int:
@@ -124,7 +135,8 @@ class FrameFolderWriter:
             raise DrakeUsError(f"a frame must be {shape} uint8, got {frame.shape} {frame.dtype}.")
         index = len(self._rows)
         name = FrameName(index)
-        cv2.imwrite(str(self.out_dir / "frames" / name), frame)
+        # A copy: in the background the caller may reuse its array before the file is written.
+        self._WritePng(self.out_dir / "frames" / name, np.array(frame) if self._executor else frame)
         for folder, image in (("masks", mask), ("vessel_ids", vessel_ids), ("masks_truth", mask_truth)):
             if image is None:
                 continue
@@ -133,7 +145,7 @@ class FrameFolderWriter:
             (self.out_dir / folder).mkdir(exist_ok=True)
             if folder != "vessel_ids":
                 image = np.where(image > 0, np.uint8(255), np.uint8(0))
-            cv2.imwrite(str(self.out_dir / folder / name), image.astype(np.uint8))
+            self._WritePng(self.out_dir / folder / name, image.astype(np.uint8))
         row = [index, float(t), *PosesToArray([X_BP])[0]]
         self._rows.append(row)
         self._csv_lines.append(_CsvLine([row[0]] + [f"{v:.9g}" for v in row[1:]]))
@@ -156,9 +168,22 @@ class FrameFolderWriter:
         if mask.shape != shape:
             raise DrakeUsError(f"a masks image must be {shape}, got {mask.shape}.")
         (self.out_dir / "masks").mkdir(exist_ok=True)
-        cv2.imwrite(str(self.out_dir / "masks" / FrameName(index)), np.where(mask > 0, np.uint8(255), np.uint8(0)))
+        self._WritePng(self.out_dir / "masks" / FrameName(index), np.where(mask > 0, np.uint8(255), np.uint8(0)))
+
+    def _WritePng(self, path: Path, image: np.ndarray) -> None:
+        if self._executor is None:
+            cv2.imwrite(str(path), image)
+        else:
+            self._pending.append(self._executor.submit(cv2.imwrite, str(path), image))
+
+    def _Wait(self) -> None:
+        """Until every image asked for so far is on disk (re-raises a worker's error)."""
+        pending, self._pending = self._pending, []
+        for future in pending:
+            future.result()
 
     def _WriteCsv(self) -> None:
+        self._Wait()
         tmp = self.out_dir / "frames.csv.tmp"
         with open(tmp, "w", newline="") as f:
             f.write(_CSV_HEADER_LINE)
@@ -167,6 +192,9 @@ class FrameFolderWriter:
 
     def Close(self) -> Path:
         self._WriteCsv()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
         return self.out_dir
 
     def __enter__(self):

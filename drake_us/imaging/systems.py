@@ -351,12 +351,15 @@ class FrameFolderRecorder(LeafSystem):
     A frame is written when the timestamp moves on (checked by a publish event every ``period_s``,
     so run it at least as often as the source's frame rate); ``frames.csv`` is
     kept current every 30 frames and at ``Close()``, so an interrupted scan keeps a readable folder.
+    ``background_writes``: the PNGs are written on a worker thread (FrameFolderWriter's
+    ``background``); the folder is whole after ``Close()``.
     """
 
     def __init__(self, out_dir, geometry: ImageGeometry, X_PI: RigidTransform, *, period_s: float = 1.0 / 30,
-                 with_masks: bool = True, offset_s: float | None = None, mask_is_array: bool = False):
+                 with_masks: bool = True, offset_s: float | None = None, mask_is_array: bool = False,
+                 background_writes: bool = False):
         super().__init__()
-        self.writer = FrameFolderWriter(out_dir, geometry, X_PI)
+        self.writer = FrameFolderWriter(out_dir, geometry, X_PI, background=background_writes)
         self._with_masks = with_masks
         blank = _ToImage(np.zeros((geometry.height_px, geometry.width_px), np.uint8))
         self._image_in = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(blank))

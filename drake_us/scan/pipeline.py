@@ -424,8 +424,11 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     # The frame folder, as the scan goes: frames, the network's masks (and the simulator's).
     geometry = ImageGeometry(width_px=image.width_px, height_px=image.height_px,
                              pixel_spacing_m=[image.sx, image.sy])
+    # The PNGs are written on a thread of their own: the plant's thread is the scan's bottleneck.
+    # The folder is complete once the run closes the recorder.
     recorder = builder.AddSystem(FrameFolderRecorder(ultrasound_dir, geometry, image.X_PI, period_s=period,
-                                                     offset_s=2 * period / 3, mask_is_array=True))
+                                                     offset_s=2 * period / 3, mask_is_array=True,
+                                                     background_writes=True))
     for name in ("ultrasound.image", "ultrasound.timestamp", "ultrasound.X_BP"):
         builder.Connect(frames[name], recorder.GetInputPort(name))
     builder.Connect(segmenter.GetOutputPort("mask"), recorder.GetInputPort("ultrasound.mask"))
