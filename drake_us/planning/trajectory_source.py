@@ -10,6 +10,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_us.control.hybrid_impedance import ContactForceFromWrench
+from drake_us.control.safety import MinJerk
 from drake_us.planning import command as cmd
 from drake_us.planning.blending import CorrectionBlender
 from drake_us.planning.command import Phase
@@ -69,12 +70,6 @@ def _ApplyLateralOffset(out: np.ndarray, R_WPd: np.ndarray, x: np.ndarray) -> No
         R_xy = R_WPd[:, :2]
         out[cmd.P_WPD] += R_xy @ x[_OFF_P]
         out[_V_WPD_LINEAR] += R_xy @ x[_OFF_V]
-
-
-def _MinJerk(s: float) -> tuple[float, float]:
-    """Minimum-jerk blend 0 -> 1 over s in [0, 1]: value and derivative w.r.t. s."""
-    s = min(max(s, 0.0), 1.0)
-    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
 
 
 class _PlanTables:
@@ -279,7 +274,7 @@ class ScanTrajectorySource(LeafSystem):
             return
         if x[_STOPPED] > 0.5 and phase in (Phase.LIFTOFF, Phase.DONE):
             R, p0, q_ref = self._StopPose(T, x)
-            s, ds = _MinJerk(tau / c.liftoff_duration_s) if phase == Phase.LIFTOFF else (1.0, 0.0)
+            s, ds = MinJerk(tau / c.liftoff_duration_s)[:2] if phase == Phase.LIFTOFF else (1.0, 0.0)
             d = c.hover_distance_m
             self._Line(out, R, p0, -R[:, 2], d * s, d * ds / c.liftoff_duration_s, q_ref, phase)
             return
@@ -306,7 +301,7 @@ class ScanTrajectorySource(LeafSystem):
             else:
                 self._Segment(out, T, "scan", tau, phase, force, x)
         elif phase == Phase.LIFTOFF:
-            s, ds = _MinJerk(tau / c.liftoff_duration_s)
+            s, ds = MinJerk(tau / c.liftoff_duration_s)[:2]
             if x[_ABORTED] > 0.5:
                 R, p0, dist = T.R_hover, T.p_hover, x[_DEPTH]
                 d, v = dist * (1.0 - s), -dist * ds / c.liftoff_duration_s
