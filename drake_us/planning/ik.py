@@ -24,7 +24,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from drake_us.robot.model import IIWA_JOINT_NAMES
 from drake_us.errors import DrakeUsError
-from drake_us.planning.path import ValidatePath
+from drake_us.planning.path import DensifyPath, ValidatePath
 from drake_us.station import AddStationModels
 
 
@@ -149,12 +149,37 @@ class PathIk:
                     f"probe pose {i} of the path (at {p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f} m) is "
                     "unreachable within the joint margins without touching the table or patient", p)
             if out and np.max(np.abs(q - out[-1])) > self.config.max_joint_step_rad:
-                raise DrakeUsError(
-                    f"the joint path would jump (elbow/wrist flip) between poses {i - 1} and {i};"
-                    " densify the path or move it into the workspace")
+                # Seeded at the previous sample 2 mm back, the solver can still land on another
+                # branch far from the seed (V3 at 160 deg: wrist joint 5 by 1.85 rad, with or
+                # without the clearance constraint) where a continuous solution exists; walking
+                # there in smaller steps stays on the branch.
+                q = self._Bridge(poses[i - 1], X, out[-1])
+                if q is None:
+                    raise DrakeUsError(
+                        f"the joint path would jump (elbow/wrist flip) between poses {i - 1} and {i};"
+                        " densify the path or move it into the workspace")
             out.append(q)
             q_prev = q
         return np.array(out)
+
+    def _Bridge(self, X_from: RigidTransform, X_to: RigidTransform, q_from: np.ndarray,
+                substeps=(4, 8)) -> np.ndarray | None:
+        """Joint angles at X_to reached from q_from (at X_from) through intermediate poses, each
+        step within ``max_joint_step_rad``, or None when no subdivision in ``substeps`` does it."""
+        d = np.linalg.norm(X_to.translation() - X_from.translation())
+        if d == 0:
+            return None  # the path's samples are spaced by length; nothing to split
+        for n in substeps:
+            between = DensifyPath([X_from, X_to], d / n)
+            q = q_from
+            for X in between[1:]:
+                q_next = self.Solve(X, q, home_weight=0.0)
+                if q_next is None or np.max(np.abs(q_next - q)) > self.config.max_joint_step_rad:
+                    break
+                q = q_next
+            else:
+                return q
+        return None
 
     def MoveClearance(self, q_path: np.ndarray) -> tuple[float, np.ndarray]:
         """Smallest distance (m) between the arm + probe and the table + patient along the

@@ -56,6 +56,38 @@ def test_unreachable_pose_is_refused(scenario, ik):
         ik.SolvePath([_ArmPath(scenario)[0], far])
 
 
+class _BranchJumpingIk(PathIk):
+    """The solver as seen on V3 at 160 deg: asked for a pose more than 4 mm (here) from where the
+    seed puts the tip, it lands on another branch (wrist joint turned by 1.5 rad), although a
+    solution next to the seed exists."""
+
+    def Solve(self, X_WP, q_seed, **kwargs):
+        q = super().Solve(X_WP, q_seed, **kwargs)
+        if q is not None and kwargs.get("home_weight") == 0.0:
+            p_seed = self.TipPositions(np.asarray(q_seed)[None])[0]
+            if np.linalg.norm(X_WP.translation() - p_seed) > 0.004:
+                q = q.copy()
+                q[4] += 1.5
+        return q
+
+
+def test_path_ik_walks_past_a_branch_jump_in_smaller_steps(scenario):
+    poses = _ArmPath(scenario, spacing_m=0.01)
+    ik = _BranchJumpingIk(scenario)
+    q = ik.SolvePath(poses)
+    assert np.max(np.abs(np.diff(q, axis=0))) < ik.config.max_joint_step_rad
+    # where no subdivision helps the jump is still refused, not hidden
+    with pytest.raises(DrakeUsError, match="would jump"):
+        _NeverBridges(scenario).SolvePath(poses)
+
+
+class _NeverBridges(_BranchJumpingIk):
+    """Bridges in one step only: the jump comes back."""
+
+    def _Bridge(self, *args, **kwargs):
+        return super()._Bridge(*args, substeps=(1,))
+
+
 def test_pose_array_roundtrip_and_nan_refused(scenario):
     poses = _ArmPath(scenario)
     array = PosesToArray(poses)
