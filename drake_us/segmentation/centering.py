@@ -90,8 +90,10 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     ``CenteringLaw.ExpectedColumn``). The registered path lies within a few millimetres of the
     artery, so a component more than ``leash_px`` from that column is another vessel: it neither
     continues a track (at the elbow the track can slide onto the branch the plan does not follow)
-    nor starts one. Without a track the new one is the component nearest ``expected_u``; without
-    ``expected_u`` (segmenting a recorded sweep, no plan) the largest.
+    nor starts one. Without a track the new one is the largest component within the leash (the
+    largest, not the nearest: where the radial artery leaves the brachial, a small blob of the
+    other branch can lie nearer the plan's column than the artery 5 mm off it; V1 at 140 deg with
+    the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
     """
     if mask is None or not mask.any():
         return None
@@ -106,10 +108,7 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     if not (math.isfinite(u0) and math.isfinite(v0)):
         if not allowed.any():
             return None
-        if planned:
-            k = int(np.argmin(np.where(allowed, np.abs(cents[:, 0] - expected_u), np.inf)))
-        else:
-            k = int(np.argmax(areas))
+        k = int(np.argmax(np.where(allowed, areas, -1)))
     else:
         ui, vi = int(round(u0)), int(round(v0))
         if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:

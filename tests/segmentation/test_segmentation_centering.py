@@ -118,10 +118,10 @@ def test_segmentation_track_follows_the_plan_not_the_biggest_blob():
     assert TrackedComponentMask(mask, (56.0, 15.0), 5.0, expected_u=33.0, leash_px=10.0) is None
     comp, _ = TrackedComponentMask(mask, (56.0, 15.0), 5.0, expected_u=50.0, leash_px=10.0)
     assert comp.sum() == 260
-    # of two blobs within the leash, the one nearest the plan starts the track
-    mask[30:34, 38:42] = True   # centroid column 39.5
+    # of two blobs within the leash the larger starts the track, though the other lies nearer the plan
+    mask[30:32, 36:38] = True   # centroid column 36.5, 4 px
     _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, expected_u=37.0, leash_px=10.0)
-    assert np.isclose(uv[0], 39.5)
+    assert np.isclose(uv[0], 29.5)
 
 
 def test_segmentation_expected_column_is_the_plan_seen_from_the_probe():
