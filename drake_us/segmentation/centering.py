@@ -72,10 +72,9 @@ def InitialState() -> np.ndarray:
     return x
 
 
-def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
-                   leash_px: float = math.inf) -> np.ndarray | None:
-    """The centroid (u, v) px of ``TrackedComponentMask``'s component, or None."""
-    found = TrackedComponentMask(mask, previous_uv, gate_px, expected_u=expected_u, leash_px=leash_px)
+def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray | None:
+    """The centroid (u, v) px of ``TrackedComponentMask``'s component (no plan), or None."""
+    found = TrackedComponentMask(mask, previous_uv, gate_px)
     return None if found is None else found[1]
 
 

@@ -126,8 +126,8 @@ class CenteringConfig:
     # Frames in a row without the artery that stop the scan. The path is held meanwhile (the plan
     # runs within ~5 mm of the artery, and the plan's leash keeps other vessels from taking the
     # track), so the limit bounds the open-loop stretch: 30 frames = 1 s = 10 mm at the default
-    # scan speed. 15 stopped V5 at 120 deg 0.5 s before its end, where the radial artery runs
-    # 0.9 mm under the skin and neither network saw it for 20 frames.
+    # scan speed. (V5 at 120 deg, where the radial artery runs 0.9 mm under the skin near the
+    # wrist, still stops with the U-Net fallback off: 30 was enough with it on.)
     max_lost_frames: int = 30
     # Largest total lateral correction, m (beyond it the correction is clipped).
     max_correction_m: float = 0.015

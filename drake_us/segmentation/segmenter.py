@@ -125,11 +125,12 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
 
     ``previous_uv``: the track's centroid in the previous frame, px (NaN: none); ``expected_u``:
     the column where the plan puts the artery, px (NaN: no plan). ``fallback``: a single-frame
-    network that looks again where the tracking network's mask holds no tracked artery. The
-    OF-UNet feeds on its own previous mask: once it has lost the artery its attention stays on
-    what it still sees and it rarely finds it again (V5 at 120 deg, the radial artery 1.2 mm under
-    the skin at the wrist: probability 0.00 in 18 frames in a row, where the U-Net found it in 14).
-    What the fallback finds is the output, and its tracked component alone re-seeds the prior.
+    network that looks again where the tracking network's mask holds no tracked artery (the
+    OF-UNet feeds on its own previous mask, so once it has lost the artery its attention stays on
+    what it still sees). What the fallback finds is the output, and its tracked component alone
+    re-seeds the prior. The scan pipeline leaves it off by default (ScanPipelineConfig's
+    ``segmentation_fallback_model``): at a branch it kept the track on the vessel the OF-UNet had
+    let go.
     """
     mask, nxt = segmenter.Step(frame, track)
     found = TrackedComponentMask(mask, previous_uv, rules.gate_px, expected_u=expected_u, leash_px=rules.leash_px)
