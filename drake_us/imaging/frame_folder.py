@@ -111,9 +111,9 @@ class FrameFolderWriter:
         self._executor = None
         self._pending = []
         if background:
-            from concurrent.futures import ThreadPoolExecutor
+            from drake_us.worker_threads import SingleWorkerExecutor
 
-            self._executor = ThreadPoolExecutor(1, thread_name_prefix="frame_folder")
+            self._executor = SingleWorkerExecutor("frame_folder")
 
     @property
     def count(self) -> int:

@@ -194,9 +194,9 @@ class SimulatedUltrasoundSource(_FrameSourceBase):
                 image, mask, why = future.result() if future is not None else self._Simulate(*held.pending[2:])
                 t_frame, X_frame, count = held.pending[0], held.pending[1], held.count + 1
             if self._executor is None:
-                from concurrent.futures import ThreadPoolExecutor
+                from drake_us.worker_threads import SingleWorkerExecutor
 
-                self._executor = ThreadPoolExecutor(1, thread_name_prefix="ultrasound")
+                self._executor = SingleWorkerExecutor("ultrasound")
             self._jobs = {self._Key(job): self._executor.submit(self._Simulate, *job[2:])}
             out = HeldFrame(image, mask, t_frame, X_frame, count, pending=job)
         if why:

@@ -127,12 +127,11 @@ class ScanPipelineConfig:
     # A checkpoint instead of the shipped weights ("" = shipped).
     segmentation_checkpoint: str = ""
     # Shipped single-frame network that looks again where the tracking network lost the artery
-    # (unet, or "" for none); what it finds re-seeds the OF-UNet's prior (segmenter.TrackFrame).
-    # Off by default: at a branch it keeps the track on the vessel the OF-UNet had let go (V1 at
-    # 140 deg with the path moved 4 mm: the artery centred 2.1 s into the scan instead of < 2 s),
-    # and where the artery was lost for good (V5 at 120 deg, 0.9 mm under the skin) the U-Net did
-    # not see it either.
-    segmentation_fallback_model: str = ""
+    # (unet, or "" for none); what it finds re-seeds the OF-UNet's prior (segmenter.TrackFrame),
+    # and only where a new track would start on it too. At the wrist of V5 at 120 deg, where the
+    # radial artery lies 0.9 mm under the skin, the OF-UNet's attention loses it and the scan
+    # stopped "artery lost" without this.
+    segmentation_fallback_model: str = "unet"
     # The registered probe poses' beams are turned back toward straight down, within their image
     # plane, to at most this tilt before planning (planning.path.LimitBeamTilt), deg: where the
     # paper's rule aims the beam at the arm's flank (the brachial artery high on the upper arm)

@@ -127,10 +127,11 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     the column where the plan puts the artery, px (NaN: no plan). ``fallback``: a single-frame
     network that looks again where the tracking network's mask holds no tracked artery (the
     OF-UNet feeds on its own previous mask, so once it has lost the artery its attention stays on
-    what it still sees). What the fallback finds is the output, and its tracked component alone
-    re-seeds the prior. The scan pipeline leaves it off by default (ScanPipelineConfig's
-    ``segmentation_fallback_model``): at a branch it kept the track on the vessel the OF-UNet had
-    let go.
+    what it still sees). The fallback's find counts only where a new track would start on it too
+    (the largest component within the plan's leash): where the OF-UNet let go of a small blob of
+    the other branch, the fallback that simply continued the track kept it on that branch while
+    the artery lay beside it (V1 at 140 deg, path moved 4 mm). What the fallback finds is then the
+    output, and its tracked component alone re-seeds the prior.
     """
     mask, nxt = segmenter.Step(frame, track)
     found = TrackedComponentMask(mask, previous_uv, rules.gate_px, expected_u=expected_u, leash_px=rules.leash_px)
@@ -138,6 +139,11 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
         mask_fb, _ = fallback.Step(frame, None)
         found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, expected_u=expected_u,
                                      leash_px=rules.leash_px)
+        if found is not None:
+            fresh = TrackedComponentMask(mask_fb, (math.nan, math.nan), rules.gate_px,
+                                         expected_u=expected_u, leash_px=rules.leash_px)
+            if fresh is None or not np.array_equal(fresh[1], found[1]):
+                found = None
         if found is not None:
             mask = mask_fb
             small = cv2.resize(found[0].astype(np.uint8), (segmenter.size, segmenter.size),

@@ -202,9 +202,9 @@ class ArterySegmenter(LeafSystem):
                                         _AsArray(self._image_port.Eval(context)).shape, bool)
             else:
                 if self._executor is None:
-                    from concurrent.futures import ThreadPoolExecutor
+                    from drake_us.worker_threads import SingleWorkerExecutor
 
-                    self._executor = ThreadPoolExecutor(1, thread_name_prefix="segmenter")
+                    self._executor = SingleWorkerExecutor("segmenter")
                 # The track as it stands after the previous frame's result, and the plan's column
                 # now, go with the frame.
                 previous_uv, expected_u = new.centroid.copy(), self._Expected(context)

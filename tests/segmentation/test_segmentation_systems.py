@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
@@ -74,6 +76,25 @@ def test_segmentation_fallback_looks_again_and_reseeds_the_prior():
     assert np.allclose(uv, (32.5, 32.5)) and mask.sum() == found.sum()
     # the prior is the tracked artery alone, at the network's size, not the vein
     assert track.mask.shape == (32, 32) and track.mask[16, 16] and not track.mask[:10, 28:].any()
+
+
+def test_segmentation_fallback_never_keeps_a_track_a_new_one_would_not_take():
+    from drake_us.segmentation.segmenter import TrackFrame, TrackRules
+
+    frame = np.full((64, 64), 100, np.uint8)
+    seen = np.zeros((64, 64), bool)
+    seen[30:33, 30:33] = True    # the small blob of the other branch the track was on
+    seen[28:40, 38:50] = True    # the artery beside it, within the plan's leash
+    rules = TrackRules(gate_px=8.0, leash_px=20.0)
+    lost = _Fixed(np.zeros((64, 64), bool))
+    mask, track, uv = TrackFrame(lost, frame, None, (31.0, 31.0), expected_u=32.0, rules=rules,
+                                 fallback=_Fixed(seen))
+    # the track drops (the next frame starts on the artery) instead of staying on the branch
+    assert uv is None and not mask.any()
+    # with the track lost already, the fallback starts it on the artery
+    mask, track, uv = TrackFrame(lost, frame, None, (math.nan, math.nan), expected_u=32.0, rules=rules,
+                                 fallback=_Fixed(seen))
+    assert np.allclose(uv, (43.5, 33.5))
 
 
 def test_segmentation_artery_segmenter_takes_the_plan_column():
