@@ -129,6 +129,23 @@ def MeetsAcceptance(entry: dict) -> bool:
     return True
 
 
+def _DieWithParent() -> None:
+    """Runs in each worker: the kernel ends it when the evaluation's process dies (killed, or
+    its terminal closed), where it would otherwise finish its case, minutes of both cores, with
+    no one to read the result. Linux only (prctl); elsewhere a no-op."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+    except OSError:
+        pass
+
+
 def _RunInProcesses(cases, case_function, out_dir, options, jobs, on_result) -> list[dict]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -140,7 +157,7 @@ def _RunInProcesses(cases, case_function, out_dir, options, jobs, on_result) -> 
     def Run(batch, workers) -> list[tuple]:
         """Runs ``batch``; returns the cases lost to a broken pool (not run or not finished)."""
         broken = []
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_DieWithParent) as pool:
             futures = {pool.submit(RunOneCase, case_function, v, e, out_dir, options): (v, e) for v, e in batch}
             for f in as_completed(futures):
                 v, e = futures[f]

@@ -401,7 +401,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     fallback = (Segmenter.FromCheckpoint(ShippedCheckpoint(c.segmentation_fallback_model),
                                          model=c.segmentation_fallback_model)
                 if c.segmentation_fallback_model else None)
-    rules = TrackRules(gate_px=c.centering.track_gate_m / image.sx, leash_px=c.centering.plan_leash_m / image.sx)
+    rules = TrackRules.FromConfig(c.centering, image.sx)
     segmenter = builder.AddSystem(ArterySegmenter(Segmenter.FromCheckpoint(checkpoint, model=c.segmentation_model),
                                                   period_s=period, offset_s=period / 3, rules=rules,
                                                   fallback=fallback, asynchronous=True))

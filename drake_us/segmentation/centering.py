@@ -72,12 +72,6 @@ def InitialState() -> np.ndarray:
     return x
 
 
-def TrackComponent(mask: np.ndarray, previous_uv, gate_px: float) -> np.ndarray | None:
-    """The centroid (u, v) px of ``TrackedComponentMask``'s component (no plan), or None."""
-    found = TrackedComponentMask(mask, previous_uv, gate_px)
-    return None if found is None else found[1]
-
-
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
                          leash_px: float = math.inf):
     """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
@@ -197,8 +191,12 @@ class CenteringLaw:
                 x[OUT] = 0.0
             return x, ""
         if centroid_uv is None:
-            gate_px = c.track_gate_m / self.sx
-            centroid_uv = TrackComponent(mask, (x[TRACK_U], x[TRACK_V]), gate_px)
+            # The same rules as the scan's segmenter (TrackRules.FromConfig): the gate and the
+            # plan's leash around the column the uncorrected path puts the artery in.
+            found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), c.track_gate_m / self.sx,
+                                         expected_u=self.ExpectedColumn(x),
+                                         leash_px=c.plan_leash_m / self.sx)
+            centroid_uv = None if found is None else found[1]
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):
             x[LOST] += 1
             if x[LOST] >= c.max_lost_frames:

@@ -116,6 +116,13 @@ class TrackRules:
     gate_px: float = 30.0
     leash_px: float = math.inf
 
+    @staticmethod
+    def FromConfig(centering, pixel_spacing_x_m: float) -> "TrackRules":
+        """The rules of a ``CenteringConfig`` (``track_gate_m``, ``plan_leash_m``, m) for frames
+        whose columns are ``pixel_spacing_x_m`` apart (the scan's and the centring law's)."""
+        return TrackRules(gate_px=centering.track_gate_m / pixel_spacing_x_m,
+                          leash_px=centering.plan_leash_m / pixel_spacing_x_m)
+
 
 def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
                expected_u: float = math.nan, rules: TrackRules = TrackRules(),

@@ -97,3 +97,52 @@ def test_evaluate_command_line(tmp_path, capsys):
     assert ParseCaseOptions(["a=1", "b=x", "c=true"]) == {"a": 1, "b": "x", "c": True}
     with pytest.raises(DrakeUsError):
         ParseCaseOptions(["1a=2"])
+
+
+def _Children(pid: int) -> list[int]:
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            out += [int(c) for c in f.read().split()]
+    return out
+
+
+def _Alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="needs Linux's /proc")
+def test_evaluate_workers_end_when_the_evaluation_is_killed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    script = ("import sys; sys.path.insert(0, %r)\n"
+              "from drake_us.scan.evaluate import RunEvaluation\n"
+              "RunEvaluation(['V1', 'V2'], [120], %r, case_function=%r, jobs=2, options={'sleep_s': 300})\n"
+              % (str(here), str(tmp_path), FAKE))
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        workers, deadline = [], time.monotonic() + 60
+        while time.monotonic() < deadline and len(workers) < 2:
+            time.sleep(0.5)
+            workers = [c for c in _Children(parent.pid)
+                       if "resource_tracker" not in open(f"/proc/{c}/cmdline").read()]
+        assert len(workers) == 2, "the evaluation never started its two workers"
+        time.sleep(2.0)  # the workers are in their cases now
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and any(_Alive(w) for w in workers):
+            time.sleep(0.2)
+        assert not any(_Alive(w) for w in workers), "a worker outlived the killed evaluation"
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -3,7 +3,7 @@ import pytest
 
 from drake_us.errors import DrakeUsError
 from drake_us.segmentation import centering as law
-from drake_us.segmentation.centering import CenteringLaw, TrackComponent
+from drake_us.segmentation.centering import CenteringLaw
 from drake_us.segmentation.config import CenteringConfig
 
 from segmentation_loop import RunLoop, SX, W, X_PI
@@ -80,13 +80,6 @@ def test_segmentation_centering_dead_band_and_track():
     assert np.isclose(y[law.OUT][0], 20 * SX * 0.8 ** 3 * 1.8)  # the literal form stacks them
     with pytest.raises(DrakeUsError, match="centering.rule"):
         CenteringLaw(CenteringConfig(rule="sum"), X_PI.rotation().matrix(), W, SX)
-    # the tracked component, not the biggest blob
-    mask = np.zeros((64, 64), bool)
-    mask[10:14, 10:14] = True   # the track
-    mask[40:60, 40:60] = True   # a bigger vein
-    assert np.allclose(TrackComponent(mask, (11.0, 11.0), 5.0), (11.5, 11.5))
-    assert np.allclose(TrackComponent(mask, (np.nan, np.nan), 5.0), (49.5, 49.5))
-    assert TrackComponent(mask, (30.0, 5.0), 3.0) is None
 
 
 def test_segmentation_tracked_component_mask():
@@ -133,3 +126,20 @@ def test_segmentation_expected_column_is_the_plan_seen_from_the_probe():
     u = cl.ExpectedColumn(x)
     assert np.isclose(u, W / 2 - 0.5 - 20)
     assert np.allclose(cl.ErrorInProbe(u), -x[law.BLEND_P])
+
+
+def test_segmentation_the_laws_mask_path_keeps_the_plans_leash():
+    # A mask given to the law directly is tracked by the segmenter's rules: a blob more than
+    # plan_leash_m from the plan's column is another vessel, not the artery.
+    config = CenteringConfig()
+    cl = CenteringLaw(config, X_PI.rotation().matrix(), W, SX)
+    leash_px = config.plan_leash_m / SX
+    far = np.zeros((200, W), bool)
+    u_far = int(W / 2 + leash_px + 10)
+    far[90:110, u_far - 5:u_far + 5] = True
+    x, _ = cl.Update(law.InitialState(), 0.0, far)
+    assert x[law.LOST] == 1 and not np.isfinite(x[law.TRACK_U])
+    near = far.copy()
+    near[90:100, int(W / 2) + 10:int(W / 2) + 16] = True
+    x, _ = cl.Update(law.InitialState(), 0.0, near)
+    assert x[law.LOST] == 0 and abs(x[law.TRACK_U] - (W / 2 + 12.5)) < 1.0
