@@ -1,5 +1,5 @@
-"""Worker threads take their creator's torch and numba thread counts (a new thread would start
-with the libraries' defaults: every core)."""
+"""Worker threads take their creator's numba thread count (numba's is thread-local: a new
+thread would start with every core); torch's is process-wide and stays as set."""
 
 import threading
 

@@ -127,7 +127,7 @@ class CenteringConfig:
     # runs within ~5 mm of the artery, and the plan's leash keeps other vessels from taking the
     # track), so the limit bounds the open-loop stretch: 30 frames = 1 s = 10 mm at the default
     # scan speed. (V5 at 120 deg, where the radial artery runs 0.9 mm under the skin near the
-    # wrist, still stops with the U-Net fallback off: 30 was enough with it on.)
+    # wrist, finishes with 30 and the scan's U-Net fallback; without the fallback it stops.)
     max_lost_frames: int = 30
     # Largest total lateral correction, m (beyond it the correction is clipped).
     max_correction_m: float = 0.015
