@@ -67,6 +67,17 @@ def CheckJoints(joints, name: str, points: np.ndarray, *, max_distance_m: float)
     return out
 
 
+def VoxelKeys(p: np.ndarray, voxel_m: float) -> np.ndarray:
+    """One int64 per point naming its voxel, ordered as the voxels' (i, j, k) rows sort.
+
+    A 1-D ``np.unique`` on these is several times faster than ``np.unique(axis=0)`` on the rows
+    and gives the same order, so the reduced cloud's rows come out the same.
+    """
+    ijk = np.floor((p - p.min(axis=0)) / voxel_m).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+
+
 def VoxelDown(p: np.ndarray, voxel_m: float, n: np.ndarray | None = None):
     """Mean of the points (and normals) in each voxel; returns ``(p, n or None, inverse)``.
 
@@ -74,8 +85,7 @@ def VoxelDown(p: np.ndarray, voxel_m: float, n: np.ndarray | None = None):
     """
     if voxel_m <= 0:
         return p, n, np.arange(len(p))
-    keys = np.floor((p - p.min(axis=0)) / voxel_m).astype(np.int64)
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(VoxelKeys(p, voxel_m), return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
     m = len(first)
     count = np.bincount(inverse, minlength=m).astype(float)

@@ -38,6 +38,7 @@ from scipy.sparse.linalg import splu
 from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
+from drake_us.registration.clouds import VoxelKeys
 from drake_us.registration.config import NonRigidConfig
 
 _log = logging.getLogger(__name__)
@@ -121,11 +122,56 @@ class NonRigidResult:
     rms_m: float  # RMS distance of the data points to the target at the end
 
 
-def _ProjectSO3(A: np.ndarray) -> np.ndarray:
+def _ProjectSO3Svd(A: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(A)
     d = np.sign(np.linalg.det(U @ Vt))
     U[:, :, 2] *= d[:, None]
     return U @ Vt
+
+
+def _Cofactor(q: np.ndarray) -> np.ndarray:
+    """Cofactor matrices of (3, 3, n) blocks, laid out (3, 3, n) so each entry is one vector op."""
+    C = np.empty_like(q)
+    C[0, 0] = q[1, 1] * q[2, 2] - q[1, 2] * q[2, 1]
+    C[0, 1] = q[1, 2] * q[2, 0] - q[1, 0] * q[2, 2]
+    C[0, 2] = q[1, 0] * q[2, 1] - q[1, 1] * q[2, 0]
+    C[1, 0] = q[2, 1] * q[0, 2] - q[2, 2] * q[0, 1]
+    C[1, 1] = q[2, 2] * q[0, 0] - q[2, 0] * q[0, 2]
+    C[1, 2] = q[2, 0] * q[0, 1] - q[2, 1] * q[0, 0]
+    C[2, 0] = q[0, 1] * q[1, 2] - q[0, 2] * q[1, 1]
+    C[2, 1] = q[0, 2] * q[1, 0] - q[0, 0] * q[1, 2]
+    C[2, 2] = q[0, 0] * q[1, 1] - q[0, 1] * q[1, 0]
+    return C
+
+
+def _ProjectSO3(A: np.ndarray, iterations: int = 12, tol: float = 1e-13) -> np.ndarray:
+    """Nearest rotation to each (n, 3, 3) block (Frobenius): the SVD's ``U diag(1, 1, det) V^T``.
+
+    Newton's polar iteration ``Q <- (Q + Q^-T) / 2`` (Higham 1986) converges quadratically to the
+    orthogonal polar factor, which is that rotation where det A > 0. The rigidity term keeps the
+    nodes' maps near rotations, so 4-6 iterations reach round-off, at a fifth of the cost of
+    numpy's batched SVD (whose per-matrix overhead was a tenth of a registration). Blocks with
+    det A <= 0, or not converged within ``iterations``, go through the SVD.
+    """
+    q = np.ascontiguousarray(A.transpose(1, 2, 0))
+    C = _Cofactor(q)
+    det0 = np.einsum("in,in->n", q[0], C[0])
+    scale3 = np.maximum(np.einsum("ijn,ijn->n", q, q), 1e-300) ** 1.5
+    step = np.full(len(A), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(iterations):
+            det = np.einsum("in,in->n", q[0], C[0])
+            qn = 0.5 * (q + C / det)
+            step = np.abs(qn - q).max(axis=(0, 1))
+            q = qn
+            if np.all(step < tol):
+                break
+            C = _Cofactor(q)
+    Q = q.transpose(2, 0, 1).copy()
+    bad = ~((det0 > 1e-9 * scale3) & (step < tol))
+    if bad.any():
+        Q[bad] = _ProjectSO3Svd(A[bad])
+    return Q
 
 
 class _Problem:
@@ -261,7 +307,8 @@ class _Problem:
 def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
                      config: NonRigidConfig, *, data_mask: np.ndarray | None = None,
                      v_normals: np.ndarray | None = None, target_normals: np.ndarray | None = None,
-                     tree: cKDTree | None = None) -> NonRigidResult:
+                     tree: cKDTree | None = None,
+                     graph: DeformationGraph | None = None) -> NonRigidResult:
     """Deforms the source vertices ``v`` onto ``target``.
 
     Args:
@@ -272,6 +319,8 @@ def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
         data_mask: (N,) bool, vertices that take part in the alignment term (others, e.g. the
             trajectory points, are only carried along); default all.
         v_normals, target_normals: optional unit normals for the angle pruning.
+        graph: ``BuildDeformationGraph(topo, config)``, when the caller has it already (the
+            graph depends on the source alone, so one atlas's graph serves every patient).
     Returns:
         NonRigidResult; never raises for non-convergence (``converged`` is False instead).
     """
@@ -283,11 +332,10 @@ def RegisterNonRigid(v: np.ndarray, topo: np.ndarray, target: np.ndarray,
         # every vertex): the alignment term's cost scales with its points, its accuracy with
         # the node spacing, which is several cells.
         idx = np.flatnonzero(data_mask)
-        keys = np.floor((topo[idx] - topo[idx].min(axis=0)) / cfg.data_voxel_m).astype(np.int64)
-        _, first = np.unique(keys, axis=0, return_index=True)
+        _, first = np.unique(VoxelKeys(topo[idx], cfg.data_voxel_m), return_index=True)
         data_mask = np.zeros(N, bool)
         data_mask[idx[first]] = True
-    graph = BuildDeformationGraph(topo, cfg)
+    graph = BuildDeformationGraph(topo, cfg) if graph is None else graph
     scale = graph.radius_m
     tree_m = cKDTree(target / scale) if tree is None else tree
     prob = _Problem(v, graph, data_mask, tree_m, target, target_normals, v_normals, cfg, scale)

@@ -10,6 +10,7 @@ target frame T (the camera's, or the robot base if the cloud was expressed there
 from __future__ import annotations
 
 import dataclasses as dc
+import hashlib
 import logging
 import time
 
@@ -23,7 +24,8 @@ from drake_us.registration.alignment import (AlignSegments, ApplyAlignment, Join
 from drake_us.registration.clouds import (CheckCloud, CheckJoints, ClosestPointOnJointLine,
                                           EstimateNormals, LocalPlanes, VoxelDown)
 from drake_us.registration.config import RegistrationConfig
-from drake_us.registration.nonrigid import NonRigidResult, RegisterNonRigid
+from drake_us.registration.nonrigid import (BuildDeformationGraph, DeformationGraph, NonRigidResult,
+                                            RegisterNonRigid)
 from drake_us.registration.probe_poses import ProbePoses, SnapToSurface
 
 _log = logging.getLogger(__name__)
@@ -113,6 +115,68 @@ def PrepareTarget(target: ArmCloud, config: RegistrationConfig):
     return p, n, joints
 
 
+@dc.dataclass(frozen=True)
+class PreparedSource:
+    """What registration needs of the source and its path alone, in S (``PrepareSourceAndPath``).
+
+    One atlas serves every patient, so this is computed once per atlas, path and config: the
+    deformation graph and the source's reduction were about a sixth of a registration's time.
+    """
+
+    p: np.ndarray  # (N, 3) reduced, one-sided source points
+    n: np.ndarray  # (N, 3) their outward normals
+    joints: dict  # shoulder/elbow/wrist -> (3,)
+    path: np.ndarray  # (K, 3) the checked path
+    path_normals: np.ndarray  # (K, 3) outward source normals at the path points
+    graph: DeformationGraph  # built on concat(p, path), the vertices the deformation carries
+
+
+def PrepareSourceAndPath(source: ArmCloud, path_S: np.ndarray,
+                         config: RegistrationConfig) -> PreparedSource:
+    """Checks and reduces the source, checks the path lies on it, builds the deformation graph.
+
+    Memoised on the inputs' content (the last few atlases), so RegisterArm on one atlas pays for
+    this once per process; call it ahead (RegistrationSystem does, when it is built) to take it
+    out of the first registration too. Raises DrakeUsError for bad input.
+    """
+    key = _SourceKey(source, path_S, config)
+    hit = _PREPARED.get(key)
+    if hit is not None:
+        return hit
+    path = CheckPath(path_S)
+    pS, nS, jS = PrepareSource(source, config)
+    d_path, _ = cKDTree(pS).query(path)
+    if d_path.max() > config.input.max_path_distance_m:
+        raise DrakeUsError(
+            f"path point {int(d_path.argmax())} is {d_path.max() * 1e3:.0f} mm from the source's "
+            f"camera-facing surface (limit {config.input.max_path_distance_m * 1e3:.0f} mm): the "
+            "path must lie on the source surface, in its frame.")
+    _, pn = LocalPlanes(pS, path, 16)
+    pn = _OrientOutward(path, pn, jS)
+    graph = BuildDeformationGraph(np.concatenate([pS, path]), config.nonrigid)
+    prepared = PreparedSource(pS, nS, jS, path, pn, graph)
+    for a in (pS, nS, path, pn, *jS.values()):
+        a.flags.writeable = False  # shared between calls
+    if len(_PREPARED) >= _PREPARED_MAX:
+        _PREPARED.pop(next(iter(_PREPARED)))
+    _PREPARED[key] = prepared
+    return prepared
+
+
+_PREPARED: dict = {}
+_PREPARED_MAX = 4
+
+
+def _SourceKey(source: ArmCloud, path_S, config: RegistrationConfig) -> str:
+    h = hashlib.sha1()
+    for a in (source.points, source.normals, path_S,
+              *(source.joints[k] for k in sorted(source.joints))):
+        a = None if a is None else np.ascontiguousarray(a)
+        h.update(b"none" if a is None else f"{a.dtype}{a.shape}".encode() + a.tobytes())
+    h.update(repr((config.input, config.nonrigid)).encode())
+    return h.hexdigest()
+
+
 def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
                 config: RegistrationConfig | None = None) -> RegistrationResult:
     """Carries ``path_S`` (K, 3), points on the source surface in S, onto the target.
@@ -122,14 +186,8 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     """
     config = config or RegistrationConfig()
     t0 = time.perf_counter()
-    path = CheckPath(path_S)
-    pS, nS, jS = PrepareSource(source, config)
-    d_path, _ = cKDTree(pS).query(path)
-    if d_path.max() > config.input.max_path_distance_m:
-        raise DrakeUsError(
-            f"path point {int(d_path.argmax())} is {d_path.max() * 1e3:.0f} mm from the source's "
-            f"camera-facing surface (limit {config.input.max_path_distance_m * 1e3:.0f} mm): the "
-            "path must lie on the source surface, in its frame.")
+    src = PrepareSourceAndPath(source, path_S, config)
+    pS, nS, jS, path = src.p, src.n, {k: v.copy() for k, v in src.joints.items()}, src.path
     pT, nT, jT = PrepareTarget(target, config)
     tree = cKDTree(pT)
     placement = None
@@ -140,15 +198,13 @@ def RegisterArm(source: ArmCloud, target: ArmCloud, path_S: np.ndarray,
     alignments = RefineElbowAlongAxes(alignments, pS, jS, tree, config.alignment)
     # The path rides along as extra graph vertices that take no part in the alignment term.
     topo = np.concatenate([pS, path])
-    _, pn = LocalPlanes(pS, path, 16)
-    pn = _OrientOutward(path, pn, jS)
-    v, vn = ApplyAlignment(topo, jS, alignments, np.concatenate([nS, pn]),
+    v, vn = ApplyAlignment(topo, jS, alignments, np.concatenate([nS, src.path_normals]),
                            blend_m=config.alignment.elbow_blend_m,
                            bend_radius_m=config.alignment.elbow_bend_radius_m)
     data_mask = np.zeros(len(topo), bool)
     data_mask[: len(pS)] = True
     nr = RegisterNonRigid(v, topo, pT, config.nonrigid, data_mask=data_mask, v_normals=vn,
-                          target_normals=nT)
+                          target_normals=nT, graph=src.graph)
     k = config.probe.snap_neighbours
     path_def = nr.deformed[len(pS):] if np.all(np.isfinite(nr.deformed)) else v[len(pS):]
     q, n = SnapToSurface(path_def, pT, jT, k, tree)

@@ -12,7 +12,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from drake_us.errors import DrakeUsError
 from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.probe_poses import PosesToRigidTransforms
-from drake_us.registration.register import ArmCloud, RegisterArm
+from drake_us.registration.register import ArmCloud, PrepareSourceAndPath, RegisterArm
 
 _log = logging.getLogger(__name__)
 
@@ -68,6 +68,12 @@ class RegistrationSystem(LeafSystem):
         self._source = source
         self._path_S = np.asarray(path_S, float)
         self._config = config or RegistrationConfig()
+        try:
+            # The source's half of the work (its deformation graph) is done now, at build time,
+            # so that the scan's registration step does only the patient's half.
+            PrepareSourceAndPath(self._source, self._path_S, self._config)
+        except DrakeUsError:
+            pass  # the same error is the registration's answer when it is requested
         self._cloud_port = self.DeclareAbstractInputPort("target_cloud",
                                                          AbstractValue.Make(np.zeros((0, 3))))
         self._joints_port = self.DeclareAbstractInputPort("target_joints",

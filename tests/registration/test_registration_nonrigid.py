@@ -1,9 +1,12 @@
 import numpy as np
 import pytest
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial.transform import Rotation
 
+from drake_us.registration.clouds import VoxelKeys
 from drake_us.registration.config import NonRigidConfig
-from drake_us.registration.nonrigid import BuildDeformationGraph, RegisterNonRigid
+from drake_us.registration.nonrigid import (BuildDeformationGraph, RegisterNonRigid, _ProjectSO3,
+                                            _ProjectSO3Svd)
 from synthetic_arm import SyntheticArm
 
 
@@ -83,3 +86,29 @@ def test_reports_non_convergence_on_an_unrelated_target(half_arm):
     assert not r.converged
     assert "lies on the target" in r.message
     assert np.all(np.isfinite(r.deformed))
+
+
+def test_the_fast_so3_projection_matches_the_svd_one():
+    """Newton's polar iteration gives the SVD's nearest rotation, reflections and singular blocks
+    included (those go through the SVD)."""
+    rng = np.random.default_rng(4)
+    R = Rotation.random(300, random_state=5).as_matrix()
+    for eps in (1e-4, 0.05, 0.5, 3.0):  # at 0.5 and 3, many blocks have det < 0
+        A = R + eps * rng.normal(size=R.shape)
+        Q = _ProjectSO3(A)
+        assert np.abs(Q - _ProjectSO3Svd(A)).max() < 1e-12
+        assert np.allclose(np.linalg.det(Q), 1.0)
+    A = R[:4].copy()
+    A[0] = 0.0
+    A[1] = np.diag([1.0, 1.0, -1.0])
+    A[2] = np.diag([1e-9, 1.0, 1.0])
+    assert np.abs(_ProjectSO3(A) - _ProjectSO3Svd(A)).max() < 1e-12
+
+
+def test_voxel_keys_sort_as_the_voxel_rows_do():
+    """VoxelDown's 1-D keys give np.unique(axis=0)'s order, so reduced clouds are unchanged."""
+    p = np.random.default_rng(6).normal(scale=0.05, size=(5000, 3))
+    ijk = np.floor((p - p.min(axis=0)) / 0.004).astype(np.int64)
+    _, first_rows = np.unique(ijk, axis=0, return_index=True)
+    _, first_keys = np.unique(VoxelKeys(p, 0.004), return_index=True)
+    assert np.array_equal(first_rows, first_keys)

@@ -6,7 +6,8 @@ from drake_us.errors import DrakeUsError
 from drake_us.registration.clouds import DistanceToPolyline
 from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.probe_poses import PosesToRigidTransforms, ProbePoses
-from drake_us.registration.register import ArmCloud, RegisterArm
+from drake_us.registration import register
+from drake_us.registration.register import ArmCloud, PrepareSourceAndPath, RegisterArm
 from synthetic_arm import MakeSyntheticCase
 
 
@@ -106,3 +107,26 @@ def test_config_round_trips_through_yaml(tmp_path):
     f.write_text("nonrigid:\n  no_such_key: 1\n")
     with pytest.raises(DrakeUsError, match="invalid"):
         LoadRegistrationConfig(f)
+
+
+def test_a_prepared_source_gives_the_same_result_and_follows_its_content(case, result):
+    """The memo of the source's half (register.PrepareSourceAndPath) changes no figure, and a
+    source whose content changed is prepared anew, not served from the memo."""
+    source, path, target, _ = case
+    register._PREPARED.clear()
+    cold = RegisterArm(source, target, path)
+    warm = RegisterArm(source, target, path)
+    assert np.array_equal(cold.poses_T, warm.poses_T)
+    assert np.array_equal(cold.poses_T, result.poses_T)
+    first = PrepareSourceAndPath(source, path, RegistrationConfig())
+    assert PrepareSourceAndPath(source, path, RegistrationConfig()) is first
+    shifted = ArmCloud(source.points + [0.0, 0.0, 0.002], source.joints, source.normals)
+    other = PrepareSourceAndPath(shifted, path, RegistrationConfig())
+    assert other is not first and not np.array_equal(other.p, first.p)
+    coarse = RegistrationConfig()
+    coarse.nonrigid.node_radius_factor *= 2
+    assert (len(PrepareSourceAndPath(source, path, coarse).graph.nodes)
+            < len(first.graph.nodes))
+    # What the memo hands out cannot be changed by a caller by accident.
+    with pytest.raises(ValueError):
+        first.p[0, 0] = 1.0
