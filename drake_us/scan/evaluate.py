@@ -100,14 +100,15 @@ def RunOneCase(case_function: "str | Callable", volunteer: str, elbow_deg: float
         entry.setdefault("status", "completed")
     except Exception as e:  # a case's failure is data for the table, not a reason to stop
         entry = {"status": f"failed: {_FirstLine(e)}"}
-    entry.update(volunteer=str(volunteer), elbow_deg=float(elbow_deg), run_dir=str(case_dir),
+    # run_dir is relative to the summary's folder (DIR), so that DIR can be moved or shared.
+    entry.update(volunteer=str(volunteer), elbow_deg=float(elbow_deg), run_dir=case_dir.name,
                  wall_s=time.perf_counter() - start)
     return entry
 
 
 def _Failed(volunteer, elbow_deg, out_dir, reason: str) -> dict:
     return {"status": f"failed: {reason}", "volunteer": str(volunteer), "elbow_deg": float(elbow_deg),
-            "run_dir": str(Path(out_dir) / CaseName(volunteer, elbow_deg)), "wall_s": float("nan")}
+            "run_dir": CaseName(volunteer, elbow_deg), "wall_s": float("nan")}
 
 
 def _Number(value) -> float:

@@ -26,6 +26,8 @@ def _Check(entries, out, volunteers, elbows, *, force_N=5.0):
         assert e["force_max_err_N"] is None  # NaN written as null: strict JSON
         assert e["meets_acceptance"] == (k != 2)
         assert (out / CaseName(e["volunteer"], e["elbow_deg"]) / "report.json").is_file()
+    # Every case's folder is named relative to the summary's folder (which can then be moved).
+    assert all(e["run_dir"] == CaseName(e["volunteer"], e["elbow_deg"]) for e in summary)
     md = (out / "summary.md").read_text()
     assert md.count("\n| V") == sum(1 for e in summary if e["volunteer"].startswith("V"))
     assert "n/a" in md  # the NaN figure
