@@ -66,9 +66,9 @@ def Register(subparsers) -> None:
     parser.add_argument("--lcm-url", default=None,
                         help="--hardware: LCM URL instead of the scenario's bus (memq:// in tests)")
     parser.add_argument("--dry-run", action="store_true",
-                        help="--hardware: everything runs, but the path is planned "
-                        "hardware.dry_run_lift_m (3 cm) above the skin along the beam and followed "
-                        "without contact")
+                        help="--hardware (or --volunteer, to rehearse it in simulation): "
+                        "everything runs, but the path is planned hardware.dry_run_lift_m (3 cm) "
+                        "above the skin along the beam and followed without contact")
     parser.add_argument("--path", type=Path, default=None,
                         help="probe-pose path CSV (N rows x,y,z,qw,qx,qy,qz; a header is allowed)")
     parser.add_argument("--config", type=Path, default=None,
@@ -105,10 +105,11 @@ def _RunScan(args: argparse.Namespace) -> int:
             raise DrakeUsError(f"--{name.replace('_', '-')} must be a positive number")
     if args.hardware:
         return _RunHardwareScan(args)
-    if (args.dry_run or args.ultrasound_device is not None or args.ultrasound_video is not None
-            or args.lcm_url is not None):
-        raise DrakeUsError("--dry-run, --ultrasound-device, --ultrasound-video and --lcm-url are for "
-                           "--hardware")
+    if args.dry_run and args.volunteer is None:
+        raise DrakeUsError("--dry-run is for --hardware, or for --volunteer (the hardware dry run "
+                           "rehearsed in simulation)")
+    if args.ultrasound_device is not None or args.ultrasound_video is not None or args.lcm_url is not None:
+        raise DrakeUsError("--ultrasound-device, --ultrasound-video and --lcm-url are for --hardware")
     if args.volunteer is not None:
         return _RunVolunteerScan(args)
     args.scenario_name = args.scenario_name or "SimScan"
@@ -187,7 +188,7 @@ def _RunVolunteerScan(args: argparse.Namespace) -> int:
         meshcat = Meshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     report = RunScanCase(args.volunteer, elbow, args.out, config=config, replay=args.replay,
-                         meshcat=meshcat, progress=not args.quiet)
+                         meshcat=meshcat, progress=not args.quiet, dry_run=args.dry_run)
     keys = ("status", "cross_track_mean_mm", "cross_track_max_mm", "force_rms_N",
             "force_max_err_N", "visible_fraction", "radius_error_mean_mm", "radius_error_max_mm",
             "realtime_factor")

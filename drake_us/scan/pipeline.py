@@ -44,6 +44,9 @@ from drake_us.scan.diagram import AddControlLoop, ScanDiagram
 
 _log = logging.getLogger(__name__)
 
+# A dry run's hover pose stands at least this far (m) above its lifted path's first pose.
+DRY_RUN_MIN_HOVER_M = 0.005
+
 
 @dataclasses.dataclass
 class PatientModel:
@@ -335,7 +338,15 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     lift_m = c.hardware.dry_run_lift_m if dry_run else 0.0
     if dry_run and not (np.isfinite(lift_m) and lift_m > 0):
         raise DrakeUsError(f"hardware.dry_run_lift_m must be a positive distance, got {lift_m}")
-    planner = builder.AddSystem(ScanPlanner(scenario, c.scan, force_limit_N=c.safety.force_limit_N,
+    scan_config = c.scan
+    if dry_run:
+        # The lifted path starts lift_m above the skin already, so the hover pose above it is
+        # lowered by as much (to 5 mm at least): it stays where the real scan's is. lift_m higher,
+        # the default V1@140 dry run was refused (its approach pose near the shoulder out of
+        # reach) although the real scan plans.
+        scan_config = dataclasses.replace(
+            c.scan, hover_distance_m=max(c.scan.hover_distance_m - lift_m, DRY_RUN_MIN_HOVER_M))
+    planner = builder.AddSystem(ScanPlanner(scenario, scan_config, force_limit_N=c.safety.force_limit_N,
                                             lateral_offset_m=c.faults.path_lateral_offset_m,
                                             max_beam_tilt_rad=np.radians(c.max_beam_tilt_deg),
                                             lift_m=lift_m))
@@ -345,7 +356,7 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     ctx = robot.plant.CreateDefaultContext()
     robot.plant.SetPositions(ctx, q_home)
     X_WP_home = robot.plant.CalcRelativeTransform(ctx, robot.plant.world_frame(), robot.tip_frame)
-    source = builder.AddSystem(ScanTrajectorySource(None, period_s=c.impedance.period_s, config=c.scan,
+    source = builder.AddSystem(ScanTrajectorySource(None, period_s=c.impedance.period_s, config=scan_config,
                                                     q_home=q_home, X_WP_home=X_WP_home,
                                                     dry_run=dry_run))
     builder.Connect(planner.GetOutputPort("plan"), source.GetInputPort("plan"))

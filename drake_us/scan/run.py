@@ -110,10 +110,16 @@ def _AtlasCodeHash() -> str:
 
 
 def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipelineConfig | None = None,
-                replay: bool = False, meshcat=None, progress: bool = True, **_) -> dict:
+                replay: bool = False, meshcat=None, progress: bool = True, dry_run: bool = False,
+                **_) -> dict:
     """Runs one scan (see the module docstring); returns the report dictionary. Errors a user
     can cause before anything moves (a bad config, an unknown volunteer) raise DrakeUsError; a
-    scan that cannot go on ends with its status in the report instead."""
+    scan that cannot go on ends with its status in the report instead.
+
+    ``dry_run``: the hardware dry run rehearsed in simulation (MakeScanPipeline's ``dry_run``):
+    the path is flown ``config.hardware.dry_run_lift_m`` above the skin and never touches, so
+    the report has no force-tracking or reconstruction figures; ``true_force_max_N`` says what
+    the patient felt (0 when nothing touched)."""
     from pydrake.common.yaml import yaml_dump_typed
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
@@ -152,7 +158,8 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     recording = None
     if meshcat is not None and replay:
         recording = _StartReplay(meshcat)
-    pipe = MakeScanPipeline(scenario, config, patient, ultrasound_dir=out / "ultrasound", meshcat=meshcat)
+    pipe = MakeScanPipeline(scenario, config, patient, ultrasound_dir=out / "ultrasound", meshcat=meshcat,
+                            dry_run=dry_run)
     simulator = Simulator(pipe.diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
     context = simulator.get_mutable_context()
@@ -162,11 +169,14 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     pipe.diagram.GetInputPort("estop").FixValue(context, [0.0])
     simulator.Initialize()
     report = {"volunteer": volunteer, "elbow_deg": float(elbow_deg), "status": "running"}
+    if dry_run:
+        report["dry_run"] = True
     status, clock, wall = RunScanLoop(simulator, pipe, config, out, f"{volunteer} {elbow_deg:g} deg",
                                       progress=progress)
     pipe.recorder.Close()
     report["status"] = status
-    report.update(_Figures(config, scenario, patient, pipe, context, out, wall, clock))
+    report.update(_Figures(config, scenario, patient, pipe, context, out, wall, clock,
+                           reconstruct=not dry_run))
     if recording is not None:
         _StopReplay(meshcat, pipe, context.get_time(), out / "replay.html")
     elif pipe.drawer is not None:
@@ -308,8 +318,10 @@ def _SaveCamera(pipe, camera_context, folder: Path) -> None:
                                                       method="the station's camera calibration"))
 
 
-def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float, clock) -> dict:
-    """Every figure of the report from the logs, the recorded folder and the truth."""
+def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float, clock, *,
+             reconstruct: bool = True) -> dict:
+    """Every figure of the report from the logs, the recorded folder and the truth
+    (``reconstruct`` False: no reconstruction, a dry run images air)."""
     from drake_us.registration.atlas_source import SkinTrajectory
     from drake_us.registration.evaluation import CrossTrack
 
@@ -339,7 +351,8 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     if metrics is not None:
         figures["true_force_rms_N"] = metrics.true_force_rms_N
         figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
-    figures.update(_Reconstruction(config, patient, logs, out))
+    if reconstruct:
+        figures.update(_Reconstruction(config, patient, logs, out))
     return figures
 
 

@@ -210,7 +210,8 @@ def test_dry_run_plans_above_the_path_and_follows_it_without_contact():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--dry-run"], "are for --hardware"),
+    (["--dry-run"], "is for --hardware, or for --volunteer"),
+    (["--lcm-url", "memq://"], "are for --hardware"),
     (["--hardware", "--volunteer", "V1"], "are for simulation"),
     (["--hardware", "--ultrasound-video", "missing.avi"], "no video file"),
     (["--hardware", "--scenario-name", "SimScan"], "is simulated"),

@@ -83,6 +83,35 @@ def test_the_default_scan_completes_and_measures_the_artery(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_dry_run_flies_the_whole_scan_and_never_touches(tmp_path):
+    """The hardware dry run, rehearsed in simulation (`drake-us scan --volunteer V1 --dry-run`):
+    every phase runs to the end, the probe passes the scan's stretch above the skin, and the
+    patient feels nothing."""
+    from drake_us.scan.config import ScanPipelineConfig
+    from drake_us.scan.run import RunScanCase
+
+    run = tmp_path / "run"
+    config = ScanPipelineConfig()
+    # 3 cm above the skin, V1@140's path near the shoulder is out of the iiwa's reach where the
+    # path on the skin is not; the dry run's own refusal asks for this slide.
+    config.patient_shift_W = [0.02, -0.01, 0.0]
+    report = RunScanCase("V1", 140.0, run, config=config, progress=False, dry_run=True)
+    assert report["status"] == "completed", report
+    assert report["dry_run"] is True and report["robot_moved"] is True
+    log = _ForceLog(run)
+    assert {"approach", "scan", "liftoff", "home"} <= set(log["phase"])
+    assert np.max(np.abs(log["true_force_N"])) == 0.0  # no contact at any tick
+    assert np.max(np.abs(log["target_N"])) == 0.0
+    # The scan phase took about as long as planned: the path was followed, not skipped.
+    scan_t = log["t"][log["phase"] == "scan"]
+    assert scan_t[-1] - scan_t[0] >= 0.95 * report["planned_scan_s"]
+    saved = json.loads((run / "report.json").read_text())
+    assert saved["dry_run"] is True
+    assert saved["radius_error_mean_mm"] is None  # nothing to reconstruct in the air
+    assert (run / "registration" / "poses.csv").is_file()
+
+
+@pytest.mark.slow
 def test_frames_that_stop_for_half_a_second_hold_the_scan_then_it_goes_on(tmp_path):
     report, run = _Run(tmp_path, ultrasound_drop_start_s=4.0, ultrasound_drop_s=0.5)
     assert report["status"] == "completed", report
