@@ -154,9 +154,13 @@ def PrepareSourceAndPath(source: ArmCloud, path_S: np.ndarray,
     _, pn = LocalPlanes(pS, path, 16)
     pn = _OrientOutward(path, pn, jS)
     graph = BuildDeformationGraph(np.concatenate([pS, path]), config.nonrigid)
-    prepared = PreparedSource(pS, nS, jS, path, pn, graph)
-    for a in (pS, nS, path, pn, *jS.values()):
-        a.flags.writeable = False  # shared between calls
+    # Copies, frozen: the memo shares them between calls, and they may be the caller's own
+    # arrays (CheckPath and a zero voxel size pass their input through).
+    frozen = [np.array(a, float) for a in (pS, nS, path, pn)]
+    joints = {k: np.array(v, float) for k, v in jS.items()}
+    for a in (*frozen, *joints.values()):
+        a.flags.writeable = False
+    prepared = PreparedSource(*frozen[:2], joints, *frozen[2:], graph)
     if len(_PREPARED) >= _PREPARED_MAX:
         _PREPARED.pop(next(iter(_PREPARED)))
     _PREPARED[key] = prepared

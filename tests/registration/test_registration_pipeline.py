@@ -127,6 +127,10 @@ def test_a_prepared_source_gives_the_same_result_and_follows_its_content(case, r
     coarse.nonrigid.node_radius_factor *= 2
     assert (len(PrepareSourceAndPath(source, path, coarse).graph.nodes)
             < len(first.graph.nodes))
-    # What the memo hands out cannot be changed by a caller by accident.
+    # What the memo hands out cannot be changed by a caller by accident, and the caller's own
+    # arrays stay writeable.
     with pytest.raises(ValueError):
         first.p[0, 0] = 1.0
+    own_path = np.array(path, float)
+    PrepareSourceAndPath(source, own_path, RegistrationConfig())
+    own_path[0, 0] += 0.0
