@@ -72,6 +72,23 @@ def InitialState() -> np.ndarray:
     return x
 
 
+@dc.dataclass(frozen=True)
+class TrackRules:
+    """How the tracked artery is told from the mask's other blobs (TrackedComponentMask):
+    how far, px, its centroid may move between frames and still continue the track, and how far
+    from the plan's column it may lie."""
+
+    gate_px: float = 30.0
+    leash_px: float = math.inf
+
+    @staticmethod
+    def FromConfig(centering, pixel_spacing_x_m: float) -> "TrackRules":
+        """The rules of a ``CenteringConfig`` (``track_gate_m``, ``plan_leash_m``, m) for frames
+        whose columns are ``pixel_spacing_x_m`` apart (the scan's and the centring law's)."""
+        return TrackRules(gate_px=centering.track_gate_m / pixel_spacing_x_m,
+                          leash_px=centering.plan_leash_m / pixel_spacing_x_m)
+
+
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
                          leash_px: float = math.inf):
     """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
@@ -135,6 +152,7 @@ class CenteringLaw:
         self.R_PI = np.asarray(R_PI, float)
         self.width = int(image_width_px)
         self.sx = float(pixel_spacing_x_m)
+        self._rules = TrackRules.FromConfig(config, self.sx)
         self.blend_period = blend_period_s
         self.blending = blending or BlendingConfig()
         self._blender = CorrectionBlender(self.blending, blend_period_s)
@@ -191,11 +209,11 @@ class CenteringLaw:
                 x[OUT] = 0.0
             return x, ""
         if centroid_uv is None:
-            # The same rules as the scan's segmenter (TrackRules.FromConfig): the gate and the
-            # plan's leash around the column the uncorrected path puts the artery in.
-            found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), c.track_gate_m / self.sx,
+            # The scan's segmenter's rules: the gate, and the plan's leash around the column the
+            # uncorrected path puts the artery in.
+            found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), self._rules.gate_px,
                                          expected_u=self.ExpectedColumn(x),
-                                         leash_px=c.plan_leash_m / self.sx)
+                                         leash_px=self._rules.leash_px)
             centroid_uv = None if found is None else found[1]
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):
             x[LOST] += 1

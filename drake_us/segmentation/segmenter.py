@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from drake_us.errors import DrakeUsError
-from drake_us.segmentation.centering import TrackedComponentMask
+from drake_us.segmentation.centering import TrackedComponentMask, TrackRules  # noqa: F401 (re-exported)
 from drake_us.segmentation.config import FlowConfig, NetworkConfig
 from drake_us.segmentation.flow import MakeFlow, OpticalFlow, WarpMask
 from drake_us.segmentation.networks import OFUNet, UNet
@@ -105,23 +105,6 @@ class Segmenter:
             mask, state = self.Step(frame, state)
             out.append(mask)
         return out
-
-
-@dc.dataclass(frozen=True)
-class TrackRules:
-    """How the tracked artery is told from the mask's other blobs (centering.TrackedComponentMask):
-    how far, px, its centroid may move between frames and still continue the track, and how far
-    from the plan's column it may lie."""
-
-    gate_px: float = 30.0
-    leash_px: float = math.inf
-
-    @staticmethod
-    def FromConfig(centering, pixel_spacing_x_m: float) -> "TrackRules":
-        """The rules of a ``CenteringConfig`` (``track_gate_m``, ``plan_leash_m``, m) for frames
-        whose columns are ``pixel_spacing_x_m`` apart (the scan's and the centring law's)."""
-        return TrackRules(gate_px=centering.track_gate_m / pixel_spacing_x_m,
-                          leash_px=centering.plan_leash_m / pixel_spacing_x_m)
 
 
 def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
