@@ -154,19 +154,18 @@ def _ProjectSO3(A: np.ndarray, iterations: int = 12, tol: float = 1e-13) -> np.n
     det A <= 0, or not converged within ``iterations``, go through the SVD.
     """
     q = np.ascontiguousarray(A.transpose(1, 2, 0))
-    C = _Cofactor(q)
-    det0 = np.einsum("in,in->n", q[0], C[0])
     scale3 = np.maximum(np.einsum("ijn,ijn->n", q, q), 1e-300) ** 1.5
-    step = np.full(len(A), np.inf)
+    det0, step = None, np.full(len(A), np.inf)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for _ in range(iterations):
+            C = _Cofactor(q)
             det = np.einsum("in,in->n", q[0], C[0])
+            det0 = det if det0 is None else det0
             qn = 0.5 * (q + C / det)
             step = np.abs(qn - q).max(axis=(0, 1))
             q = qn
             if np.all(step < tol):
                 break
-            C = _Cofactor(q)
     Q = q.transpose(2, 0, 1).copy()
     bad = ~((det0 > 1e-9 * scale3) & (step < tol))
     if bad.any():

@@ -106,7 +106,7 @@ def RunOneCase(case_function: "str | Callable", volunteer: str, elbow_deg: float
     return entry
 
 
-def _Failed(volunteer, elbow_deg, out_dir, reason: str) -> dict:
+def _Failed(volunteer, elbow_deg, reason: str) -> dict:
     return {"status": f"failed: {reason}", "volunteer": str(volunteer), "elbow_deg": float(elbow_deg),
             "run_dir": CaseName(volunteer, elbow_deg), "wall_s": float("nan")}
 
@@ -168,7 +168,7 @@ def _RunInProcesses(cases, case_function, out_dir, options, jobs, on_result) -> 
                     broken.append((v, e))
                     continue
                 except Exception as exc:  # e.g. options that cannot be pickled
-                    entry = _Failed(v, e, out_dir, _FirstLine(exc))
+                    entry = _Failed(v, e, _FirstLine(exc))
                 results[(v, e)] = entry
                 on_result(entry)
         return broken
@@ -178,7 +178,7 @@ def _RunInProcesses(cases, case_function, out_dir, options, jobs, on_result) -> 
     # finished is retried alone in a pool of its own, so only the case that kills its process fails.
     for v, e in Run(cases, jobs):
         if Run([(v, e)], 1):
-            results[(v, e)] = _Failed(v, e, out_dir, "the worker process died")
+            results[(v, e)] = _Failed(v, e, "the worker process died")
             on_result(results[(v, e)])
     return [results[c] for c in cases]
 
@@ -203,7 +203,7 @@ def _RunOnDask(cases, case_function, out_dir, options, scheduler, timeout_s, on_
             try:
                 entry = f.result()
             except Exception as exc:  # KilledWorker, a lost connection
-                entry = _Failed(v, e, out_dir, _FirstLine(exc))
+                entry = _Failed(v, e, _FirstLine(exc))
             results[(v, e)] = entry
             on_result(entry)
     finally:
