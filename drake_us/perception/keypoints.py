@@ -280,14 +280,21 @@ class MedialAxisKeypoints:
         wrist, elbow, shoulder = path[0], path[k], path[-1]
         # A hand beyond the wrist continues the blob, and the axis's end lies on it: the wrist
         # is where the forearm is narrowest, with the hand widening again past it. Search the
-        # distal half of the forearm part for the narrowest (smoothed) width; take it when the
-        # part beyond it is clearly wider (a flat hand is about 1.5 times the wrist's width).
+        # distal half of the forearm part, between its widest point and the elbow's end, for the
+        # narrowest (smoothed) width; take it when the widest point is clearly wider (a flat
+        # hand is about 1.5 times the wrist's width). Not the narrowest point of the whole
+        # half: the width tapers to the blob's tip at the axis's very end, with or without a
+        # hand, and that tip would always win.
         w_fore = ndimage.uniform_filter1d(dist[path[:k, 0].astype(int),
                                                path[:k, 1].astype(int)], 9)
         half = max(2, k // 2)
-        i = int(np.argmin(w_fore[:half]))
-        if i > 4 and w_fore[:i].max() > c.hand_width_ratio * w_fore[i]:
-            wrist = path[i]
+        widest = int(np.argmax(w_fore[:half]))
+        i = widest + int(np.argmin(w_fore[widest:half]))
+        if i > widest and w_fore[widest] > c.hand_width_ratio * w_fore[i]:
+            # The narrowest point is the neck where the hand's flank meets the forearm's end;
+            # the wrist joint centre lies about one wrist radius inside that end, as the axis's
+            # ends lie one radius inside the blob's.
+            wrist = path[min(k - 1, i + int(round(w_fore[i])))]
         uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
         return JointKeypoints(pixels={"wrist": uv(wrist), "elbow": uv(elbow),
                                       "shoulder": uv(shoulder)},
