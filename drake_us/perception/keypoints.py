@@ -277,7 +277,8 @@ class MedialAxisKeypoints:
         top = h[path[:, 0].astype(int), path[:, 1].astype(int)]
         if np.nanmedian(top[:k]) > np.nanmedian(top[k:]):
             path, k = path[::-1], len(path) - 1 - k
-        wrist, elbow, shoulder = path[0], path[k], path[-1]
+        elbow = path[k]
+        i_wrist = 0
         # A hand beyond the wrist continues the blob, and the axis's end lies on it: the wrist
         # is where the forearm is narrowest, with the hand widening again past it. Search the
         # distal half of the forearm part, between its widest point and the elbow's end, for the
@@ -294,11 +295,28 @@ class MedialAxisKeypoints:
             # The narrowest point is the neck where the hand's flank meets the forearm's end;
             # the wrist joint centre lies about one wrist radius inside that end, as the axis's
             # ends lie one radius inside the blob's.
-            wrist = path[min(k - 1, i + int(round(w_fore[i])))]
+            i_wrist = min(k - 1, i + int(round(w_fore[i])))
+        # The skeleton forks towards the corners of a flat-cut end (and an occluder's edge bends
+        # it), so an end pixel may lie a radius off the segment's axis, which turns the search
+        # path and leaves one flank of the segment's end out: slide each end onto the straight
+        # line fitted to its segment's axis (the trimmed core, clear of the bend and the ends).
+        wrist = _OntoLine(path[i_wrist], path[i_wrist:k], trim)
+        shoulder = _OntoLine(path[-1], path[k:], trim)
         uv = lambda rc: np.array([rc[1], rc[0]])  # noqa: E731
         return JointKeypoints(pixels={"wrist": uv(wrist), "elbow": uv(elbow),
                                       "shoulder": uv(shoulder)},
                               confidence={n: 0.5 for n in JOINT_NAMES})
+
+
+def _OntoLine(p: np.ndarray, pts: np.ndarray, trim: int) -> np.ndarray:
+    """``p`` (2,) projected onto the total-least-squares line of ``pts`` (N, 2) without their
+    first and last ``trim`` points (all of them when too few would be left)."""
+    core = pts[trim:len(pts) - trim] if len(pts) > 2 * trim + 10 else pts
+    if len(core) < 3:
+        return p
+    c = core.mean(0)
+    d = np.linalg.svd(core - c, full_matrices=False)[2][0]
+    return c + ((p - c) @ d) * d
 
 
 def _BestBend(path: np.ndarray, margin: int) -> int:
