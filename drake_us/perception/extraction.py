@@ -100,6 +100,11 @@ class ArmExtractionConfig:
     # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
+    # Robust mode: where a joint centre lies on its pixel's ray, as a fraction of the skin's
+    # height above the table at that pixel: a limb resting on a table has its axis a little under
+    # half its top's height (flattened where it rests); used to split the segments at the
+    # elbow's bisector plane in 3D.
+    joint_height_fraction: float = 0.45
     # Robust mode: a sample this close to the table plane is table, metres.
     table_height_floor_m: float = 0.003
     # Robust mode: RANSAC inlier distance of the table plane fit, metres.
@@ -402,6 +407,44 @@ def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
     return (uu[None, :] * m[0] + vv[:, None] * m[1]) > 0
 
 
+def _JointCentreC(q, depth_m, intrinsics, plane, height_fraction):
+    """(3,) estimated joint centre in C for the joint pixel ``q`` (2,): on the pixel's ray, at
+    ``height_fraction`` of the skin's height above the table there (None without valid depth).
+    The pixel is the projection of the joint centre, not of the skin above it; a tilted camera
+    sees the skin above the centre shifted along the tilt."""
+    u0, v0 = int(round(q[0])), int(round(q[1]))
+    patch = depth_m[max(0, v0 - 3):v0 + 4, max(0, u0 - 3):u0 + 4]
+    patch = patch[np.isfinite(patch)]
+    if patch.size == 0:
+        return None
+    ray = np.array([(q[0] - intrinsics.cx) / intrinsics.fx, (q[1] - intrinsics.cy) / intrinsics.fy,
+                    1.0])
+    n, d = plane[:3], plane[3]
+    skin_height = float(np.median(patch)) * (n @ ray) + d
+    if not skin_height > 0 or abs(n @ ray) < 1e-9:
+        return None
+    return ray * (height_fraction * skin_height - d) / (n @ ray)
+
+
+def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction):
+    """(H, W) True on the forearm side of the elbow bisector plane in 3D, False on the upper
+    arm's, None when the joints' depth is missing; pixels without depth: NaN-safe False (the
+    caller falls back to the image bisector there, returned as the second value, (H, W) bool
+    valid)."""
+    p = {name: _JointCentreC(joints[name], depth_m, intrinsics, plane, height_fraction)
+         for name in JOINT_NAMES}
+    if any(v is None for v in p.values()):
+        return None, None
+    u_w = (p["wrist"] - p["elbow"]) / np.linalg.norm(p["wrist"] - p["elbow"])
+    u_s = (p["shoulder"] - p["elbow"]) / np.linalg.norm(p["shoulder"] - p["elbow"])
+    m = (u_w - u_s).astype(np.float32)
+    P = BackProject(depth_m, intrinsics)
+    e = p["elbow"].astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        dot = (P[..., 0] - e[0]) * m[0] + (P[..., 1] - e[1]) * m[1] + (P[..., 2] - e[2]) * m[2]
+    return dot > 0, np.isfinite(dot)
+
+
 def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dict,
                config: ArmExtractionConfig | None = None, *, clean: bool = True) -> ArmExtraction:
     """Finds the forearm and upper-arm surface in one depth image.
@@ -451,6 +494,15 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
     upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
                            after_px=config.shoulder_extension_m * px_per_m, **common)
     side = _SideOfBisector(depth.shape, e, w, s)
+    if config.mode == "robust":
+        # The truth (the patient model's links) splits at the bisector plane through the joint
+        # centre; under a tilted camera the skin above the elbow projects a centimetre or so off
+        # the joint pixel, so the image bisector through it hands a band of upper arm to the
+        # forearm (or back). Split in 3D where the depth allows.
+        side_3d, known = _SideOfBisectorPlane(depth, intrinsics, plane, joints,
+                                              config.joint_height_fraction)
+        if side_3d is not None:
+            side = np.where(known, side_3d, side)
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).
     fore_mask = _Polygon(fore, depth.shape) & side
     upper_mask = _Polygon(upper, depth.shape) & ~side
