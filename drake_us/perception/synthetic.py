@@ -3,7 +3,8 @@
 Not a renderer replacement: the simulated station renders with Drake's ``RgbdSensor``. This
 module exists so that the extraction can be tested with known ground truth on scenes a real room
 offers and the station may not: a camera tilted up to 30 deg, boxes, bottles and a towel beside
-the arm, a torso block at the shoulder, the hand beyond the wrist.
+the arm, a folded towel under the forearm, a sleeve over part of the upper arm, a torso block at
+the shoulder, the hand beyond the wrist.
 
 Geometry, in table frame T (origin on the table top below the shoulder joint centre, +z up, +x
 from the shoulder towards the elbow, i.e. T = arm frame A): the upper arm and forearm are tapered
@@ -14,6 +15,14 @@ pixel's footprint) and z-buffered into the image; the table top and the floor ar
 exactly per pixel. The forearm ends ``wrist_margin_m`` past the wrist with a flat cut (the hand is
 optional, labelled apart). Segment labels follow the elbow bisector plane, the same split the
 patient model's ``upperarm``/``forearm`` links use.
+
+A folded towel under the forearm (``towel_under_m`` thick) lifts the wrist and hand by its
+thickness (the elbow stays on the table, so the forearm slopes up); the skin inside the towel is
+hidden (soft tissue on a soft fold). A sleeve (``sleeve_fraction``) is a cloth tube
+``sleeve_thickness_m`` wider than the skin from the shoulder (and over it) to a hem part way to
+the elbow. Its pixels are labelled ``LABEL_SLEEVE``, not upper arm: a clinician's arm surface is
+skin the probe can be put on, and a probe cannot scan through a sleeve, nor should the
+registration fit the atlas's skin to cloth that stands off it.
 """
 
 from __future__ import annotations
@@ -31,6 +40,7 @@ LABEL_UPPERARM = 2
 LABEL_HAND = 3
 LABEL_TORSO = 4
 LABEL_CLUTTER = 5
+LABEL_SLEEVE = 6
 
 
 @dataclasses.dataclass
@@ -64,6 +74,17 @@ class SyntheticArmScene:
     hand: bool = False
     # Add a torso block at the shoulder.
     torso: bool = False
+    # Thickness of a folded towel under the forearm, m (0 = none; a folded hand towel is
+    # 10-30 mm). It reaches from towel_start_fraction of the forearm (from the elbow) to past
+    # the hand.
+    towel_under_m: float = 0.0
+    # Where along the forearm the towel under it starts, as a fraction from the elbow.
+    towel_start_fraction: float = 0.3
+    # A sleeve covers the upper arm from the shoulder to this fraction of the way to the elbow
+    # (0 = none; a pushed-up sleeve ends part way down the upper arm).
+    sleeve_fraction: float = 0.0
+    # How much wider than the skin the sleeve is, radially, m (cloth and the air under it).
+    sleeve_thickness_m: float = 0.006
     # Number of clutter objects (boxes, bottles, a towel) beside the arm.
     num_clutter: int = 0
     # Smallest horizontal gap between clutter and the arm's skin, m.
@@ -157,6 +178,18 @@ def _Bottle(c_xy, r, h, ds):
     return np.concatenate([side, top])
 
 
+def _OrientedBox(c, R, half, ds):
+    """Top and four side faces of a box centred at ``c`` (3,), axes ``R`` (3, 3) columns, half
+    extents ``half`` (3,), bottom face left out (it rests on the table)."""
+    lo, hi = -np.asarray(half), np.asarray(half)
+    return _Box(lo, hi, ds) @ R.T + c
+
+
+def _InOrientedBox(p, c, R, half):
+    q = (p - c) @ R
+    return np.all(np.abs(q) <= np.asarray(half), axis=1)
+
+
 def _ArmJoints(scene):
     s = scene
     beta = np.radians(180.0 - s.elbow_deg)
@@ -165,7 +198,7 @@ def _ArmJoints(scene):
     elbow = np.array([s.upperarm_length_m, 0.0, c * s.radius_elbow_m])
     d = np.array([np.cos(beta), np.sin(beta), 0.0])
     wrist = elbow + s.forearm_length_m * d
-    wrist[2] = c * s.radius_wrist_m
+    wrist[2] = c * s.radius_wrist_m + s.towel_under_m
     return shoulder, elbow, wrist
 
 
@@ -188,12 +221,49 @@ def ArmSurfacePoints(scene: SyntheticArmScene):
         _Sphere(shoulder, s.radius_shoulder_m, ds), _Sphere(elbow, s.radius_elbow_m, ds)])
     u_w, u_s = _Unit(wrist - elbow), _Unit(shoulder - elbow)
     arm_labels = np.where((arm - elbow) @ (u_w - u_s) > 0, LABEL_FOREARM, LABEL_UPPERARM)
-    points, labels = [arm], [arm_labels.astype(np.uint8)]
     d = _Unit(np.array([wrist[0] - elbow[0], wrist[1] - elbow[1], 0.0]))
+    R_TD = np.column_stack([d, np.cross([0, 0, 1.0], d), [0, 0, 1.0]])  # along the forearm
+    extra_points, extra_labels = [], []
+    towel_box = None
+    if s.towel_under_m > 0:
+        # From towel_start_fraction of the forearm to 0.22 m past the wrist (under the hand),
+        # 0.16 m across (a hand towel folded in four).
+        x0 = s.towel_start_fraction * s.forearm_length_m
+        x1 = s.forearm_length_m + 0.22
+        half = np.array([0.5 * (x1 - x0), 0.08, 0.5 * s.towel_under_m])
+        c = elbow.copy()
+        c[2] = 0.0
+        c = c + (0.5 * (x0 + x1)) * d + np.array([0, 0, half[2]])
+        towel = _OrientedBox(c, R_TD, half, ds)
+        towel_box = (c, R_TD, half)
+        inside = _InOrientedBox(arm, c, R_TD, half)
+        arm, arm_labels = arm[~inside], arm_labels[~inside]
+        extra_points.append(towel)
+        extra_labels.append(np.full(len(towel), LABEL_CLUTTER, np.uint8))
+    if s.sleeve_fraction > 0:
+        hem = shoulder + s.sleeve_fraction * (elbow - shoulder)
+        r_hem = s.radius_shoulder_m + s.sleeve_fraction * (s.radius_elbow_m - s.radius_shoulder_m)
+        t = s.sleeve_thickness_m
+        sleeve = np.concatenate([
+            _TaperedCylinder(shoulder, hem, s.radius_shoulder_m + t, r_hem + t, ds),
+            _Sphere(shoulder, s.radius_shoulder_m + t, ds)])
+        # The hem's end face: the annulus between the skin and the cloth.
+        hem_face = _Disc(hem, _Unit(elbow - shoulder), r_hem + t, ds)
+        hem_face = hem_face[np.linalg.norm(hem_face - hem, axis=1) >= r_hem]
+        sleeve = np.concatenate([sleeve, hem_face])
+        # The skin inside the sleeve is hidden by it from every camera; drop it so that no
+        # sample leaks through the sampling gaps.
+        covered = ((arm - shoulder) @ _Unit(elbow - shoulder)
+                   < s.sleeve_fraction * np.linalg.norm(elbow - shoulder))
+        arm, arm_labels = arm[~covered], arm_labels[~covered]
+        extra_points.append(sleeve)
+        extra_labels.append(np.full(len(sleeve), LABEL_SLEEVE, np.uint8))
+    points = [arm, *extra_points]
+    labels = [arm_labels.astype(np.uint8), *extra_labels]
     if s.hand:
-        R = np.column_stack([d, np.cross([0, 0, 1.0], d), [0, 0, 1.0]])
+        R = R_TD
         hand_c = wrist_end + 0.075 * d
-        hand_c[2] = 0.016
+        hand_c[2] = 0.016 + s.towel_under_m
         hand = _Sphere(hand_c, 1.0, ds, scale=(0.085, 0.042, 0.02), R=R)
         points.append(hand)
         labels.append(np.full(len(hand), LABEL_HAND, np.uint8))
@@ -222,6 +292,13 @@ def ArmSurfacePoints(scene: SyntheticArmScene):
                   _SegmentDistanceXY(c_xy, elbow, wrist + 0.17 * d) - s.radius_elbow_m) - reach
         if gap < s.clutter_gap_m or c_xy[0] - reach < -0.03:
             continue
+        if towel_box is not None:
+            # Clear of the towel under the forearm too (an object on its fold would stand on it,
+            # not on the table).
+            q = np.abs((np.array([*c_xy, 0.0]) - towel_box[0]) @ towel_box[1])[:2]
+            outside = np.linalg.norm(np.maximum(q - towel_box[2][:2], 0.0))
+            if outside - reach < s.clutter_gap_m:
+                continue
         if kind == "bottle":
             pts = _Bottle(c_xy, half[0], height, ds)
         else:
