@@ -105,6 +105,22 @@ class ArmExtractionConfig:
     # half its top's height (flattened where it rests); used to split the segments at the
     # elbow's bisector plane in 3D.
     joint_height_fraction: float = 0.45
+    # Robust mode: what the arm rests on (a towel under the forearm, the table) is the height's
+    # grey opening with a disc this wide, m: wider than any limb seen from above (an upper
+    # arm is about 0.1 m across, in a sleeve a little more), narrower than a folded towel.
+    support_width_m: float = 0.13
+    # Robust mode: a support lower than this is the table itself (noise and a slight sag), m.
+    support_min_height_m: float = 0.006
+    # Robust mode: a step up of the upper arm's crest height by this much along the search path
+    # is a sleeve's hem (cloth a few millimetres off the skin), m; the upper arm ends there.
+    # Well above the noise of a median of hem_window_m of seeds (about 0.5 mm) and the skin's
+    # own taper over it (0.1 mm); 0 disables.
+    hem_step_m: float = 0.0035
+    # Robust mode: the hem test compares the medians of this much path before and after, m.
+    hem_window_m: float = 0.012
+    # Robust mode: no hem is looked for closer than this to the elbow pixel, m (the elbow's
+    # rounding into the upper arm, and the detector's elbow may sit a few centimetres off).
+    hem_start_m: float = 0.04
     # Robust mode: a sample this close to the table plane is table, metres.
     table_height_floor_m: float = 0.003
     # Robust mode: RANSAC inlier distance of the table plane fit, metres.
@@ -206,6 +222,39 @@ def FitTablePlane(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
         raise DrakeUsError("No table plane found: fewer than 20% of the depth pixels lie on one "
                            "plane.")
     return plane
+
+
+def SupportHeight(height_m: np.ndarray, px_per_m: float,
+                  config: "ArmExtractionConfig | None" = None) -> np.ndarray:
+    """(H, W) height of what the arm rests on above the table plane, metres (0 on the table).
+
+    height_m: (H, W) height of each pixel's point above the table plane, metres (NaN invalid);
+    px_per_m: pixels per metre at the arm's depth. A folded towel under the forearm (or a board,
+    a cushion) lifts the arm off the table, and then the arm's flank runs down onto the towel,
+    not the table, and the towel's top is part of the "object above the table". The support is
+    the grey opening of the height with a disc wider than any limb (``support_width_m``): a
+    limb is narrower and vanishes from it, a towel, a torso or a box wider than the disc
+    stays, edges and all (a wall seen obliquely, a ramp in the image, too). Full resolution: a
+    coarser opening brought back to size blurs the towel's edge, and the rim it leaves stands
+    above the "support" and joins the arm. The disc is an octagon of 3 x 3 steps (a large
+    elliptical kernel costs ten times more); the height is median-filtered first, since a
+    minimum of noise is biased low. Supports under ``support_min_height_m`` are the table.
+    """
+    config = config or ArmExtractionConfig()
+    h = np.where(np.isfinite(height_m), height_m, np.inf).astype(np.float32)
+    # Invalid pixels (+inf) neither create a minimum nor, once eroded away, spread.
+    h = cv2.medianBlur(h, 5)
+    radius = max(1, int(round(0.5 * config.support_width_m * px_per_m)))
+    square = np.ones((3, 3), np.uint8)
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    opened = h
+    for i in range(radius):
+        opened = cv2.erode(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
+    for i in range(radius):
+        opened = cv2.dilate(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
+    opened[~np.isfinite(opened)] = 0.0
+    opened[opened < config.support_min_height_m] = 0.0
+    return opened
 
 
 def _Strided(intrinsics, s):
@@ -375,6 +424,43 @@ def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, a
                          edge_found=found, kept=kept)
 
 
+def _HemCut(search: SegmentSearch, height_mm: np.ndarray, *, step_mm: float, window_px: int,
+            start_px: float) -> None:
+    """Drops the seeds from the first hem on (in place): where the skin's height along the
+    path, from the segment's first joint on, steps up by ``step_mm`` between the medians of
+    the ``window_px`` seeds before and after. height_mm: (H, W) height above the table plane,
+    mm (NaN invalid). A sleeve is a tube of cloth standing off the skin; its hem is a step in
+    the crest's height that the skin itself never makes (an upper arm thickens by about a
+    centimetre over its whole length)."""
+    H, W = height_mm.shape
+    uv = np.rint(search.seeds_px).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    h = np.full(len(uv), np.nan)
+    h[inside] = height_mm[uv[inside, 1], uv[inside, 0]]
+    order = np.argsort(search.t_px)
+    order = order[search.t_px[order] >= 0.0]
+    hs, ts = h[order], search.t_px[order]
+    w = max(2, window_px)
+    if len(hs) < 2 * w + 1:
+        return
+    with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+        win = np.lib.stride_tricks.sliding_window_view(hs, w)
+        med = np.nanmedian(win, axis=1)  # med[j]: median of hs[j:j + w]
+    i = np.arange(w, len(hs) - w)
+    jump = med[i + 1] - med[i - w]  # after (i+1 .. i+w) minus before (i-w .. i-1)
+    hit = (jump > step_mm) & (ts[i] >= start_px)
+    if hit.any():
+        # The medians step a few seeds early; the hem is the largest single step near there.
+        c = i[np.argmax(hit)]
+        filled = np.where(np.isfinite(hs), hs, med[np.clip(np.arange(len(hs)) - w // 2, 0,
+                                                            len(med) - 1)])
+        j = np.arange(max(0, c - w), min(len(hs) - 1, c + w + 1))
+        step = filled[j + 1] - filled[j]
+        t_hem = ts[j[int(np.nanargmax(step))] + 1] if np.isfinite(step).any() else ts[c]
+        search.kept &= search.t_px < t_hem
+
+
 def _Polygon(search: SegmentSearch, shape) -> np.ndarray:
     """Fills the region between the left and right edge points of consecutive kept seeds."""
     mask = np.zeros(shape, np.uint8)
@@ -407,7 +493,7 @@ def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
     return (uu[None, :] * m[0] + vv[:, None] * m[1]) > 0
 
 
-def _JointCentreC(q, depth_m, intrinsics, plane, height_fraction):
+def _JointCentreC(q, depth_m, intrinsics, plane, height_fraction, support_m=None):
     """(3,) estimated joint centre in C for the joint pixel ``q`` (2,): on the pixel's ray, at
     ``height_fraction`` of the skin's height above the table there (None without valid depth).
     The pixel is the projection of the joint centre, not of the skin above it; a tilted camera
@@ -421,17 +507,22 @@ def _JointCentreC(q, depth_m, intrinsics, plane, height_fraction):
                     1.0])
     n, d = plane[:3], plane[3]
     skin_height = float(np.median(patch)) * (n @ ray) + d
-    if not skin_height > 0 or abs(n @ ray) < 1e-9:
+    base = 0.0
+    if support_m is not None:
+        base = float(support_m[min(max(v0, 0), depth_m.shape[0] - 1),
+                               min(max(u0, 0), depth_m.shape[1] - 1)])
+    if not skin_height > base or abs(n @ ray) < 1e-9:
         return None
-    return ray * (height_fraction * skin_height - d) / (n @ ray)
+    return ray * (base + height_fraction * (skin_height - base) - d) / (n @ ray)
 
 
-def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction):
+def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction, support_m=None):
     """(H, W) True on the forearm side of the elbow bisector plane in 3D, False on the upper
     arm's, None when the joints' depth is missing; pixels without depth: NaN-safe False (the
     caller falls back to the image bisector there, returned as the second value, (H, W) bool
     valid)."""
-    p = {name: _JointCentreC(joints[name], depth_m, intrinsics, plane, height_fraction)
+    p = {name: _JointCentreC(joints[name], depth_m, intrinsics, plane, height_fraction,
+                             support_m)
          for name in JOINT_NAMES}
     if any(v is None for v in p.values()):
         return None, None
@@ -485,6 +576,14 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
     if zs.size == 0:
         raise DrakeUsError("No valid depth under the shoulder, elbow and wrist pixels.")
     px_per_m = intrinsics.fx / float(np.median(zs))
+    support_m = None
+    if config.mode == "robust":
+        # The search runs on the height above what the arm rests on (a towel under the forearm
+        # lifts it off the table): the support's top plays the table's part in the floor rule,
+        # and the flank that runs down onto it ends there instead of walking on to its edge.
+        height_table_mm = plane[3] * 1e3 - image
+        support_m = SupportHeight(height_table_mm * np.float32(1e-3), px_per_m, config)
+        image = image + support_m * np.float32(1e3)
     ext_px = config.elbow_extension_m * px_per_m
     common = dict(config=config, px_per_m=px_per_m, rise_stops=config.mode == "robust",
                   floor_mm=floor_mm)
@@ -493,6 +592,14 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
                           after_px=ext_px, **common)
     upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
                            after_px=config.shoulder_extension_m * px_per_m, **common)
+    if config.mode == "robust" and config.hem_step_m > 0:
+        # A sleeve on the upper arm is not skin (the probe cannot scan through it, and the
+        # registration must not fit the atlas's skin to cloth standing off it): the upper arm
+        # ends at the hem. The first centimetres from the elbow are left out: the elbow's
+        # sphere rounds into the upper arm there.
+        _HemCut(upper, height_table_mm, step_mm=config.hem_step_m * 1e3,
+                window_px=int(round(config.hem_window_m * px_per_m)),
+                start_px=config.hem_start_m * px_per_m)
     side = _SideOfBisector(depth.shape, e, w, s)
     if config.mode == "robust":
         # The truth (the patient model's links) splits at the bisector plane through the joint
@@ -500,7 +607,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         # the joint pixel, so the image bisector through it hands a band of upper arm to the
         # forearm (or back). Split in 3D where the depth allows.
         side_3d, known = _SideOfBisectorPlane(depth, intrinsics, plane, joints,
-                                              config.joint_height_fraction)
+                                              config.joint_height_fraction, support_m)
         if side_3d is not None:
             side = np.where(known, side_3d, side)
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).

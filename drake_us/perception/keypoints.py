@@ -22,7 +22,8 @@ import numpy as np
 
 from drake_us.errors import DrakeUsError
 from drake_us.perception.camera import CameraIntrinsics, CleanDepth
-from drake_us.perception.extraction import JOINT_NAMES, BackProject, FitTablePlane
+from drake_us.perception.extraction import (JOINT_NAMES, ArmExtractionConfig, BackProject,
+                                            FitTablePlane, SupportHeight)
 
 # Heatmap channels (OpenPose COCO and BODY_25 share them for the arms).
 OPENPOSE_PARTS = {
@@ -202,6 +203,11 @@ class MedialAxisConfig:
     min_height_m: float = 0.012
     # Pixels higher than this are not arm (a torso, a bottle), metres.
     max_height_m: float = 0.14
+    # Heights are taken above the support under the arm (extraction.SupportHeight): its
+    # opening disc's diameter, m (wider than a limb, narrower than a folded towel).
+    support_width_m: float = 0.13
+    # A support lower than this is the table itself, m.
+    support_min_height_m: float = 0.006
     # Pixels whose height changes faster than this per pixel are walls, not arm top, metres.
     max_slope_m_per_px: float = 0.0025
     # The elbow is searched at least this fraction of the axis length away from either end.
@@ -233,10 +239,19 @@ class MedialAxisKeypoints:
         plane = FitTablePlane(depth, self._intrinsics)
         h = BackProject(depth, self._intrinsics) @ plane[:3] + plane[3]
         c = self._config
+        # Heights above what the arm rests on: a folded towel under the forearm is wider than
+        # the arm and as high as the arm's lowest flank, and would join the arm's blob (and a
+        # torso's top or a wide box leave it too).
+        px_per_m = self._intrinsics.fx / float(np.nanmedian(depth))
+        h_table = h
+        h = h_table - SupportHeight(h_table, px_per_m, ArmExtractionConfig(
+            support_width_m=c.support_width_m, support_min_height_m=c.support_min_height_m))
         blob = (h > c.min_height_m) & (h < c.max_height_m)
         # Walls (a torso's, a box's side seen by a tilted camera) are steep everywhere; an arm
-        # only at its rim. Dropping steep pixels parts the arm from whatever it touches.
-        gy, gx = np.gradient(h)
+        # only at its rim. Dropping steep pixels parts the arm from whatever it touches. The
+        # slope of the height above the table, not above the support: the support steps where
+        # the arm crosses a towel's edge, the arm's skin does not.
+        gy, gx = np.gradient(h_table)
         with np.errstate(invalid="ignore"):
             blob &= ~(np.hypot(gx, gy) > c.max_slope_m_per_px)  # NaN (dropout) is no wall
         blob = ndimage.binary_fill_holes(blob)
