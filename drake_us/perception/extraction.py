@@ -225,7 +225,8 @@ def FitTablePlane(depth_m: np.ndarray, intrinsics: CameraIntrinsics,
 
 
 def SupportHeight(height_m: np.ndarray, px_per_m: float,
-                  config: "ArmExtractionConfig | None" = None) -> np.ndarray:
+                  config: "ArmExtractionConfig | None" = None,
+                  n_C: "np.ndarray | None" = None) -> np.ndarray:
     """(H, W) height of what the arm rests on above the table plane, metres (0 on the table).
 
     height_m: (H, W) height of each pixel's point above the table plane, metres (NaN invalid);
@@ -239,11 +240,28 @@ def SupportHeight(height_m: np.ndarray, px_per_m: float,
     above the "support" and joins the arm. The disc is an octagon of 3 x 3 steps (a large
     elliptical kernel costs ten times more); the height is median-filtered first, since a
     minimum of noise is biased low. Supports under ``support_min_height_m`` are the table.
+    n_C: (3,) the table's unit normal in camera C, when known: a tilted camera sees the table
+    foreshortened by about |n_z| along the image direction (n_x, n_y), so a disc on the table
+    is an ellipse in the image; the image is stretched back along it before the opening (a
+    towel 0.16 m across looks 0.14 m wide at 30 deg).
     """
     config = config or ArmExtractionConfig()
     h = np.where(np.isfinite(height_m), height_m, np.inf).astype(np.float32)
     # Invalid pixels (+inf) neither create a minimum nor, once eroded away, spread.
     h = cv2.medianBlur(h, 5)
+    warp = None
+    if n_C is not None and np.hypot(n_C[0], n_C[1]) > 0.05:
+        H, W = h.shape
+        c_dir = np.array([n_C[0], n_C[1]]) / np.hypot(n_C[0], n_C[1])
+        stretch = 1.0 / max(abs(float(n_C[2])), 0.5)
+        A = np.eye(2) + (stretch - 1.0) * np.outer(c_dir, c_dir)
+        corners = np.array([[0, 0], [W, 0], [0, H], [W, H]], float) @ A.T
+        lo = corners.min(0)
+        size = np.ceil(corners.max(0) - lo).astype(int)
+        warp = np.hstack([A, -lo[:, None]]).astype(np.float32)
+        # Nearest, not linear: a blurred towel edge would leave a rim above the "support".
+        h = cv2.warpAffine(h, warp, (int(size[0]), int(size[1])), flags=cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_REPLICATE)
     radius = max(1, int(round(0.5 * config.support_width_m * px_per_m)))
     square = np.ones((3, 3), np.uint8)
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
@@ -252,6 +270,10 @@ def SupportHeight(height_m: np.ndarray, px_per_m: float,
         opened = cv2.erode(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
     for i in range(radius):
         opened = cv2.dilate(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
+    if warp is not None:
+        opened = cv2.warpAffine(opened, warp, (height_m.shape[1], height_m.shape[0]),
+                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_REPLICATE)
     opened[~np.isfinite(opened)] = 0.0
     opened[opened < config.support_min_height_m] = 0.0
     return opened
@@ -582,7 +604,8 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         # lifts it off the table): the support's top plays the table's part in the floor rule,
         # and the flank that runs down onto it ends there instead of walking on to its edge.
         height_table_mm = plane[3] * 1e3 - image
-        support_m = SupportHeight(height_table_mm * np.float32(1e-3), px_per_m, config)
+        support_m = SupportHeight(height_table_mm * np.float32(1e-3), px_per_m, config,
+                                  plane[:3])
         image = image + support_m * np.float32(1e3)
     ext_px = config.elbow_extension_m * px_per_m
     common = dict(config=config, px_per_m=px_per_m, rise_stops=config.mode == "robust",

@@ -245,7 +245,8 @@ class MedialAxisKeypoints:
         px_per_m = self._intrinsics.fx / float(np.nanmedian(depth))
         h_table = h
         h = h_table - SupportHeight(h_table, px_per_m, ArmExtractionConfig(
-            support_width_m=c.support_width_m, support_min_height_m=c.support_min_height_m))
+            support_width_m=c.support_width_m, support_min_height_m=c.support_min_height_m),
+            plane[:3])
         blob = (h > c.min_height_m) & (h < c.max_height_m)
         # Walls (a torso's, a box's side seen by a tilted camera) are steep everywhere; an arm
         # only at its rim. Dropping steep pixels parts the arm from whatever it touches. The
