@@ -2,8 +2,9 @@
 over the volunteers at 120/140/160 deg in the simulated station (Drake's VTK renderer), for both
 modes, with the depth noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg
 off vertical; ``--clutter`` the IoU table on 14 cluttered, tilted scenes (CLUTTER_SCENES: boxes,
-bottles and a towel fold beside the arm, the torso at the shoulder, a hand, the camera tilted
-15-30 deg). In each row the joints are detected from that depth image (``detected_*``: the
+bottles and a towel fold beside the arm, a folded towel under the forearm, a sleeve on the upper
+arm, the torso at the shoulder, a hand, the camera tilted 15-30 deg), ``--clutter-heldout N`` on
+N more drawn at random (held out: not the scenes the extraction was tuned on). In each row the joints are detected from that depth image (``detected_*``: the
 medial-axis detector, with its error against the true joints in pixels); the same extraction fed
 the renderer's true joints stands beside it (``truejoints_*``, the old figures). The IoU is
 against the renderer's label image (the upper arm on the elbow's half of the image). A failed
@@ -107,35 +108,57 @@ def _Station(tilt_deg: float = 0.0) -> dict:
 
 
 # The cluttered, tilted scenes (issue 14): (elbow deg, camera tilt deg, tilt azimuth deg, clutter
-# objects, torso at the shoulder, hand, seed). Clutter: boxes, bottles and a towel fold beside
-# the arm (SyntheticArmScene's generator, a 12 mm gap at the least).
+# objects, torso at the shoulder, hand, seed, towel under the forearm m, sleeve fraction).
+# Clutter: boxes, bottles and a towel fold beside the arm (SyntheticArmScene's generator, a 12 mm
+# gap at the least); a folded towel 12-28 mm thick under the forearm in 10 of them, a sleeve
+# over 40-70% of the upper arm (from the shoulder) in 8. These are the scenes the extraction was
+# tuned on; --clutter-heldout draws others.
 CLUTTER_SCENES = (
-    (120, 15, 90, 3, True, False, 1), (120, 25, 60, 4, True, True, 2),
-    (130, 20, 120, 5, True, False, 3), (140, 30, 90, 4, True, True, 4),
-    (140, 15, 45, 6, False, False, 5), (150, 20, 90, 4, True, False, 6),
-    (150, 30, 135, 3, True, True, 7), (160, 25, 90, 5, True, False, 8),
-    (160, 15, 70, 6, True, True, 9), (100, 20, 90, 4, True, False, 10),
-    (110, 30, 100, 5, False, True, 11), (175, 25, 80, 4, True, False, 12),
-    (130, 30, 60, 6, True, True, 13), (145, 20, 110, 5, True, True, 14),
+    (120, 15, 90, 3, True, False, 1, 0.0, 0.0), (120, 25, 60, 4, True, True, 2, 0.012, 0.0),
+    (130, 20, 120, 5, True, False, 3, 0.02, 0.55), (140, 30, 90, 4, True, True, 4, 0.028, 0.7),
+    (140, 15, 45, 6, False, False, 5, 0.0, 0.4), (150, 20, 90, 4, True, False, 6, 0.012, 0.0),
+    (150, 30, 135, 3, True, True, 7, 0.02, 0.0), (160, 25, 90, 5, True, False, 8, 0.028, 0.55),
+    (160, 15, 70, 6, True, True, 9, 0.0, 0.7), (100, 20, 90, 4, True, False, 10, 0.012, 0.4),
+    (110, 30, 100, 5, False, True, 11, 0.02, 0.0), (175, 25, 80, 4, True, False, 12, 0.028, 0.0),
+    (130, 30, 60, 6, True, True, 13, 0.0, 0.55), (145, 20, 110, 5, True, True, 14, 0.012, 0.7),
 )
 
 
-def _Clutter() -> dict:
+def HeldOutClutterScenes(first_seed: int, count: int) -> tuple:
+    """Scenes drawn at random like CLUTTER_SCENES' rows (elbow 100-175 deg, tilt 15-30 deg,
+    azimuth 30-150 deg, 3-6 objects, a torso in 4 of 5, a hand in half, a towel 10-30 mm under
+    the forearm in 2 of 3, a sleeve over 35-75% of the upper arm in half), for figures on
+    scenes the extraction was not tuned on."""
+    rows = []
+    for seed in range(first_seed, first_seed + count):
+        rng = np.random.default_rng(10_000 + seed)
+        rows.append((float(rng.uniform(100, 175)), float(rng.uniform(15, 30)),
+                     float(rng.uniform(30, 150)), int(rng.integers(3, 7)), bool(rng.random() < 0.8),
+                     bool(rng.random() < 0.5), seed,
+                     float(rng.uniform(0.010, 0.030)) if rng.random() < 2 / 3 else 0.0,
+                     float(rng.uniform(0.35, 0.75)) if rng.random() < 0.5 else 0.0))
+    return tuple(rows)
+
+
+def _Clutter(scenes=CLUTTER_SCENES, tag: str = "clutter") -> dict:
     """Forearm and upper-arm IoU on the cluttered, tilted synthetic scenes, joints detected by
     the medial-axis detector from the noisy depth (no truth), robust mode; and with the true
-    joints beside them."""
+    joints beside them. The truth is the renderer's forearm and upper-arm skin labels (a sleeve
+    is not skin)."""
     from drake_us.perception.synthetic import LABEL_FOREARM, LABEL_UPPERARM
 
     rows = []
-    for elbow, tilt, az, n, torso, hand, seed in CLUTTER_SCENES:
+    for elbow, tilt, az, n, torso, hand, seed, towel, sleeve in scenes:
         scene = SyntheticArmScene(elbow_deg=elbow, camera_tilt_deg=tilt, camera_azimuth_deg=az,
-                                  num_clutter=n, torso=torso, hand=hand, seed=seed)
+                                  num_clutter=n, torso=torso, hand=hand, seed=seed,
+                                  towel_under_m=towel, sleeve_fraction=sleeve)
         frame = RenderSyntheticArm(scene, noise=DepthNoiseModel(),
                                    rng=np.random.default_rng(seed))
         half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"],
                              frame.joints_px["shoulder"])
-        row = dict(elbow_deg=elbow, tilt_deg=tilt, azimuth_deg=az, clutter=n, torso=torso,
-                   hand=hand, seed=seed)
+        row = dict(elbow_deg=round(elbow, 1), tilt_deg=round(tilt, 1), azimuth_deg=round(az, 1),
+                   clutter=n, torso=torso, hand=hand, seed=seed, towel_m=round(towel, 3),
+                   sleeve_fraction=round(sleeve, 2))
         try:
             detected = MedialAxisKeypoints(frame.intrinsics).Detect(frame.depth_m).Require()
         except DrakeUsError:
@@ -156,7 +179,7 @@ def _Clutter() -> dict:
     keys = [k for k in rows[0] if k.endswith(("_forearm", "_upperarm_half"))]
     summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),
                    "min": round(float(np.min([r[k] for r in rows])), 4)} for k in keys}
-    return {"clutter_iou_rows": rows, "clutter_iou_summary": summary}
+    return {f"{tag}_iou_rows": rows, f"{tag}_iou_summary": summary}
 
 
 def main() -> None:
@@ -169,10 +192,17 @@ def main() -> None:
                              "the arm's long axis (30 = the brief's worst case)")
     parser.add_argument("--clutter", action="store_true",
                         help="also the cluttered, tilted synthetic scenes (CLUTTER_SCENES)")
+    parser.add_argument("--clutter-heldout", type=int, default=0, metavar="N",
+                        help="also N cluttered scenes drawn at random (HeldOutClutterScenes), "
+                             "seeds from --heldout-seed on")
+    parser.add_argument("--heldout-seed", type=int, default=100)
     args = parser.parse_args()
     out = {"frame": "640x576", **_Timing(args.repeats)}
     if args.clutter:
         out.update(_Clutter())
+    if args.clutter_heldout:
+        out.update(_Clutter(HeldOutClutterScenes(args.heldout_seed, args.clutter_heldout),
+                            "clutter_heldout"))
     if args.station:
         out.update(_Station())
         if args.tilt_deg:
