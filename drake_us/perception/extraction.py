@@ -420,6 +420,13 @@ def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, a
     n_main, n_after = len(t_main), len(t_after)
     lim = config.growth_limit_px * sp
     main = _Growth(dist[:n_main + n_after], lim)
+    if rise_stops:
+        # Robust mode runs the rule both ways along the path and keeps the wider: one line that
+        # stops short (dropout at its edge, a towel's unsupported corner beside it) capped every
+        # line after it, regrowing one pixel a seed (notches of 15 px along the forearm), while
+        # a leak is still capped from both of its ends.
+        back = _Growth(dist[:n_main + n_after][::-1], lim)[::-1]
+        main = np.maximum(main, back)
     before = dist[n_main + n_after:]
     if len(before):
         # The extension before the start grows outwards from the first main line.
