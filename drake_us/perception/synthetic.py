@@ -265,6 +265,8 @@ def ArmSurfacePoints(scene: SyntheticArmScene):
         hand_c = wrist_end + 0.075 * d
         hand_c[2] = 0.016 + s.towel_under_m
         hand = _Sphere(hand_c, 1.0, ds, scale=(0.085, 0.042, 0.02), R=R)
+        if towel_box is not None:  # the palm sinks into the fold as the forearm does
+            hand = hand[~_InOrientedBox(hand, *towel_box)]
         points.append(hand)
         labels.append(np.full(len(hand), LABEL_HAND, np.uint8))
     if s.torso:
