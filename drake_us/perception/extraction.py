@@ -557,7 +557,11 @@ def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction, su
         return None, None
     u_w = (p["wrist"] - p["elbow"]) / np.linalg.norm(p["wrist"] - p["elbow"])
     u_s = (p["shoulder"] - p["elbow"]) / np.linalg.norm(p["shoulder"] - p["elbow"])
-    m = (u_w - u_s).astype(np.float32)
+    m = u_w - u_s
+    # A vertical plane (containing the table normal): the joint centres' heights are estimates,
+    # and their difference would tilt the plane and shift the split where the skin is highest.
+    n = plane[:3]
+    m = (m - (m @ n) * n).astype(np.float32)
     P = BackProject(depth_m, intrinsics)
     e = p["elbow"].astype(np.float32)
     with np.errstate(invalid="ignore"):
