@@ -235,9 +235,10 @@ def SupportHeight(height_m: np.ndarray, px_per_m: float,
     not the table, and the towel's top is part of the "object above the table". The support is
     the grey opening of the height with a disc wider than any limb (``support_width_m``): a
     limb is narrower and vanishes from it, a towel, a torso or a box wider than the disc
-    stays, edges and all (a wall seen obliquely, a ramp in the image, too). Full resolution: a
-    coarser opening brought back to size blurs the towel's edge, and the rim it leaves stands
-    above the "support" and joins the arm. The disc is an octagon of 3 x 3 steps (a large
+    stays, edges and all (a wall seen obliquely, a ramp in the image, too). At half resolution
+    with nearest sampling both ways: a coarser opening, or one brought back to size by
+    interpolation, blurs the towel's edge, and the rim it leaves stands above the "support" and
+    joins the arm. The disc is an octagon of 3 x 3 steps (a large
     elliptical kernel costs ten times more); the height is median-filtered first, since a
     minimum of noise is biased low. Supports under ``support_min_height_m`` are the table.
     n_C: (3,) the table's unit normal in camera C, when known: a tilted camera sees the table
@@ -249,20 +250,23 @@ def SupportHeight(height_m: np.ndarray, px_per_m: float,
     h = np.where(np.isfinite(height_m), height_m, np.inf).astype(np.float32)
     # Invalid pixels (+inf) neither create a minimum nor, once eroded away, spread.
     h = cv2.medianBlur(h, 5)
-    warp = None
+    H, W = h.shape
+    # One affine warp takes the image to half size (the opening is 4 times cheaper there; the
+    # towel's edge moves by a pixel at most, nearest sampling keeps it a step) and, when the
+    # table's normal is known, stretches it back along the tilt.
+    A = 0.5 * np.eye(2)
     if n_C is not None and np.hypot(n_C[0], n_C[1]) > 0.05:
-        H, W = h.shape
         c_dir = np.array([n_C[0], n_C[1]]) / np.hypot(n_C[0], n_C[1])
         stretch = 1.0 / max(abs(float(n_C[2])), 0.5)
-        A = np.eye(2) + (stretch - 1.0) * np.outer(c_dir, c_dir)
-        corners = np.array([[0, 0], [W, 0], [0, H], [W, H]], float) @ A.T
-        lo = corners.min(0)
-        size = np.ceil(corners.max(0) - lo).astype(int)
-        warp = np.hstack([A, -lo[:, None]]).astype(np.float32)
-        # Nearest, not linear: a blurred towel edge would leave a rim above the "support".
-        h = cv2.warpAffine(h, warp, (int(size[0]), int(size[1])), flags=cv2.INTER_NEAREST,
-                           borderMode=cv2.BORDER_REPLICATE)
-    radius = max(1, int(round(0.5 * config.support_width_m * px_per_m)))
+        A = A @ (np.eye(2) + (stretch - 1.0) * np.outer(c_dir, c_dir))
+    corners = np.array([[0, 0], [W, 0], [0, H], [W, H]], float) @ A.T
+    lo = corners.min(0)
+    size = np.ceil(corners.max(0) - lo).astype(int)
+    warp = np.hstack([A, -lo[:, None]]).astype(np.float32)
+    # Nearest, not linear: a blurred towel edge would leave a rim above the "support".
+    h = cv2.warpAffine(h, warp, (int(size[0]), int(size[1])), flags=cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_REPLICATE)
+    radius = max(1, int(round(0.25 * config.support_width_m * px_per_m)))
     square = np.ones((3, 3), np.uint8)
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
     opened = h
@@ -270,10 +274,8 @@ def SupportHeight(height_m: np.ndarray, px_per_m: float,
         opened = cv2.erode(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
     for i in range(radius):
         opened = cv2.dilate(opened, square if i % 2 else cross, borderType=cv2.BORDER_REPLICATE)
-    if warp is not None:
-        opened = cv2.warpAffine(opened, warp, (height_m.shape[1], height_m.shape[0]),
-                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_REPLICATE)
+    opened = cv2.warpAffine(opened, warp, (W, H), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                            borderMode=cv2.BORDER_REPLICATE)
     opened[~np.isfinite(opened)] = 0.0
     opened[opened < config.support_min_height_m] = 0.0
     return opened
