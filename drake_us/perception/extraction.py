@@ -44,6 +44,14 @@ Two modes:
   never passes the first table sample or rise. Rises and table samples also end a line before
   the feature fires.
 
+Robust mode also takes the height above what the arm rests on, not above the table
+(:func:`SupportHeight`: a folded towel under the forearm is "table" for the flank that runs down
+onto it), runs the growth rule both ways along the path (one line stopped short no longer
+notches the lines after it), ends the upper arm at a sleeve's hem (a step up of the crest along
+the path: cloth is not skin) and splits the segments at the elbow's bisector plane in 3D (a
+vertical plane through the joint centre estimated on the elbow pixel's ray: under a tilted
+camera the skin above the elbow projects off the joint pixel).
+
 Segment masks are filled between the edge points of neighbouring seeds, split at the elbow by the
 bisector of the two segment directions (the same split the patient model's links use); invalid
 pixels inside stay in the mask (the clouds skip them). The forearm path is continued past the

@@ -8,9 +8,11 @@ Every detector returns :class:`JointKeypoints`. Detectors:
 - :class:`SimulatedKeypointDetector`: a *sensor model* for simulation: it projects the volunteer's
   true joint centres and adds Gaussian pixel noise and random misses; it is not a detector;
 - :func:`LoadJointsJson`: recorded keypoints ``{"shoulder": [u, v], "elbow": ..., "wrist": ...}``;
-- :class:`MedialAxisKeypoints`: detector-free: the arm is the largest blob above the table; its
-  medial axis (skeleton) runs wrist to shoulder, the elbow is the break point of the best
-  two-line fit to it, and the thicker part is the upper arm.
+- :class:`MedialAxisKeypoints`: detector-free: the arm is the largest blob above what it rests
+  on (the table, or a towel under the forearm); its medial axis (skeleton) runs wrist to
+  shoulder, the elbow is the break point of the best two-line fit to it, and the thicker part is
+  the upper arm; the ends are slid onto their segment's fitted axis, and a hand past the wrist
+  is found by the forearm's narrowest point beyond its widest.
 """
 
 import dataclasses
