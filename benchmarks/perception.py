@@ -4,8 +4,9 @@ modes, with the depth noise model and ideal; ``--tilt-deg 30`` adds the table fo
 off vertical; ``--clutter`` the IoU table on 14 cluttered, tilted scenes (CLUTTER_SCENES: boxes,
 bottles and a towel fold beside the arm, a folded towel under the forearm, a sleeve on the upper
 arm, the torso at the shoulder, a hand, the camera tilted 15-30 deg), ``--clutter-heldout N`` on
-N more drawn at random (held out: not the scenes the extraction was tuned on). In each row the joints are detected from that depth image (``detected_*``: the
-medial-axis detector, with its error against the true joints in pixels); the same extraction fed
+N more drawn at random (held out: not the scenes the extraction was tuned on). In each row the
+joints are detected from that depth image (``detected_*``: the medial-axis detector, with its
+error against the true joints in pixels); the same extraction fed
 the renderer's true joints stands beside it (``truejoints_*``, the old figures). The IoU is
 against the renderer's label image (the upper arm on the elbow's half of the image). A failed
 detection or extraction counts as IoU 0. Prints one JSON line. Timings are medians over repeats;

@@ -109,10 +109,14 @@ class ArmExtractionConfig:
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
     # Robust mode: where a joint centre lies on its pixel's ray, as a fraction of the skin's
-    # height above the table at that pixel: a limb resting on a table has its axis a little under
-    # half its top's height (flattened where it rests); used to split the segments at the
-    # elbow's bisector plane in 3D.
+    # crest height above what it rests on near that pixel: a limb resting on a table has its
+    # axis a little under half its top's height (flattened where it rests); used to split the
+    # segments at the elbow's bisector plane in 3D.
     joint_height_fraction: float = 0.45
+    # Robust mode: the crest above a joint is the highest skin this close to its pixel, m: less
+    # than the thinnest limb's radius (about 2.5 cm at the wrist), so clutter 12 mm beyond the
+    # skin stays out of it, more than a detector's usual offset from the crest.
+    joint_crest_radius_m: float = 0.015
     # Robust mode: what the arm rests on (a towel under the forearm, the table) is the height's
     # grey opening with a disc this wide, m: wider than any limb seen from above (an upper
     # arm is about 0.1 m across, in a sleeve a little more), narrower than a folded towel.
@@ -532,36 +536,39 @@ def _SideOfBisector(shape, elbow, wrist, shoulder) -> np.ndarray:
     return (uu[None, :] * m[0] + vv[:, None] * m[1]) > 0
 
 
-def _JointCentreC(q, depth_m, intrinsics, plane, height_fraction, support_m=None):
+def _JointCentreC(q, height_m, intrinsics, plane, height_fraction, support_m, radius_px):
     """(3,) estimated joint centre in C for the joint pixel ``q`` (2,): on the pixel's ray, at
-    ``height_fraction`` of the skin's height above the table there (None without valid depth).
+    ``height_fraction`` of the way from the support up to the crest of the skin near it (the
+    90th percentile of the height above the table within ``radius_px``; None without depth).
     The pixel is the projection of the joint centre, not of the skin above it; a tilted camera
-    sees the skin above the centre shifted along the tilt."""
+    sees the skin above the centre shifted along the tilt. The crest, not the skin at the pixel:
+    a detector's pixel off the crest (on a flank) would put the centre too low."""
+    H, W = height_m.shape
     u0, v0 = int(round(q[0])), int(round(q[1]))
-    patch = depth_m[max(0, v0 - 3):v0 + 4, max(0, u0 - 3):u0 + 4]
+    r = max(3, int(round(radius_px)))
+    patch = height_m[max(0, v0 - r):v0 + r + 1, max(0, u0 - r):u0 + r + 1]
     patch = patch[np.isfinite(patch)]
     if patch.size == 0:
         return None
+    crest = float(np.percentile(patch, 90))
     ray = np.array([(q[0] - intrinsics.cx) / intrinsics.fx, (q[1] - intrinsics.cy) / intrinsics.fy,
                     1.0])
     n, d = plane[:3], plane[3]
-    skin_height = float(np.median(patch)) * (n @ ray) + d
-    base = 0.0
-    if support_m is not None:
-        base = float(support_m[min(max(v0, 0), depth_m.shape[0] - 1),
-                               min(max(u0, 0), depth_m.shape[1] - 1)])
-    if not skin_height > base or abs(n @ ray) < 1e-9:
+    base = 0.0 if support_m is None else float(support_m[min(max(v0, 0), H - 1),
+                                                         min(max(u0, 0), W - 1)])
+    if not crest > base or abs(n @ ray) < 1e-9:
         return None
-    return ray * (base + height_fraction * (skin_height - base) - d) / (n @ ray)
+    return ray * (base + height_fraction * (crest - base) - d) / (n @ ray)
 
 
-def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction, support_m=None):
+def _SideOfBisectorPlane(depth_m, intrinsics, plane, joints, height_fraction, support_m,
+                         height_m, radius_px):
     """(H, W) True on the forearm side of the elbow bisector plane in 3D, False on the upper
     arm's, None when the joints' depth is missing; pixels without depth: NaN-safe False (the
     caller falls back to the image bisector there, returned as the second value, (H, W) bool
     valid)."""
-    p = {name: _JointCentreC(joints[name], depth_m, intrinsics, plane, height_fraction,
-                             support_m)
+    p = {name: _JointCentreC(joints[name], height_m, intrinsics, plane, height_fraction,
+                             support_m, radius_px)
          for name in JOINT_NAMES}
     if any(v is None for v in p.values()):
         return None, None
@@ -651,7 +658,9 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         # the joint pixel, so the image bisector through it hands a band of upper arm to the
         # forearm (or back). Split in 3D where the depth allows.
         side_3d, known = _SideOfBisectorPlane(depth, intrinsics, plane, joints,
-                                              config.joint_height_fraction, support_m)
+                                              config.joint_height_fraction, support_m,
+                                              height_table_mm * np.float32(1e-3),
+                                              config.joint_crest_radius_m * px_per_m)
         if side_3d is not None:
             side = np.where(known, side_3d, side)
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).

@@ -84,7 +84,8 @@ def test_forearm_on_a_towel_stops_at_the_towel(towel_arm):
     """Without the support, the flank ran on over the towel's top to its edge."""
     fore, upper, r = _Ious(towel_arm)
     assert fore > 0.92 and upper > 0.94
-    assert (r.forearm_mask & (towel_arm.labels == LABEL_CLUTTER)).sum() < 0.03 * r.forearm_mask.sum()
+    on_towel = (r.forearm_mask & (towel_arm.labels == LABEL_CLUTTER)).sum()
+    assert on_towel < 0.03 * r.forearm_mask.sum()
 
 
 def test_detector_on_a_towel(towel_arm):
