@@ -18,6 +18,7 @@ on a shared machine they are noisy.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -125,46 +126,80 @@ CLUTTER_SCENES = (
 )
 
 
+def _Scene(row) -> SyntheticArmScene:
+    """A CLUTTER_SCENES row -> its scene (the default arm)."""
+    elbow, tilt, az, n, torso, hand, seed, towel, sleeve = row
+    return SyntheticArmScene(elbow_deg=elbow, camera_tilt_deg=tilt, camera_azimuth_deg=az,
+                             num_clutter=n, torso=torso, hand=hand, seed=seed,
+                             towel_under_m=towel, sleeve_fraction=sleeve)
+
+
 def HeldOutClutterScenes(first_seed: int, count: int) -> tuple:
-    """Scenes drawn at random like CLUTTER_SCENES' rows (elbow 100-175 deg, tilt 15-30 deg,
-    azimuth 30-150 deg, 3-6 objects, a torso in 4 of 5, a hand in half, a towel 10-30 mm under
-    the forearm in 2 of 3, a sleeve over 35-75% of the upper arm in half), for figures on
-    scenes the extraction was not tuned on."""
-    rows = []
+    """Scenes drawn at random (elbow 100-175 deg, tilt 15-30 deg, azimuth 30-150 deg, 3-6
+    objects, a torso in 4 of 5, a hand in half, a towel 10-30 mm under the forearm in 2 of 3, a
+    sleeve over 35-75% of the upper arm in half) on arms of other sizes (upper arm 0.25-0.35 m,
+    forearm 0.21-0.30 m, radii 0.8-1.25 times the default arm's, each end on its own, the
+    flattening 0.1-0.3 of the radius, the camera 0.8-1.1 m away), for figures on scenes and arms
+    the extraction was not tuned on (CLUTTER_SCENES all use the default arm)."""
+    d = SyntheticArmScene()
+    scenes = []
     for seed in range(first_seed, first_seed + count):
         rng = np.random.default_rng(10_000 + seed)
-        rows.append((float(rng.uniform(100, 175)), float(rng.uniform(15, 30)),
-                     float(rng.uniform(30, 150)), int(rng.integers(3, 7)), bool(rng.random() < 0.8),
-                     bool(rng.random() < 0.5), seed,
-                     float(rng.uniform(0.010, 0.030)) if rng.random() < 2 / 3 else 0.0,
-                     float(rng.uniform(0.35, 0.75)) if rng.random() < 0.5 else 0.0))
-    return tuple(rows)
+        scene = SyntheticArmScene(
+            elbow_deg=float(rng.uniform(100, 175)), camera_tilt_deg=float(rng.uniform(15, 30)),
+            camera_azimuth_deg=float(rng.uniform(30, 150)), num_clutter=int(rng.integers(3, 7)),
+            torso=bool(rng.random() < 0.8), hand=bool(rng.random() < 0.5), seed=seed,
+            towel_under_m=float(rng.uniform(0.010, 0.030)) if rng.random() < 2 / 3 else 0.0,
+            sleeve_fraction=float(rng.uniform(0.35, 0.75)) if rng.random() < 0.5 else 0.0)
+        # Drawn after the scene's own values, so that a seed keeps its pose, clutter and cloth.
+        scale = rng.uniform(0.8, 1.25, size=3)
+        r_s, r_e, r_w = sorted(scale * (d.radius_shoulder_m, d.radius_elbow_m,
+                                        d.radius_wrist_m), reverse=True)
+        scenes.append(dataclasses.replace(
+            scene, upperarm_length_m=float(rng.uniform(0.25, 0.35)),
+            forearm_length_m=float(rng.uniform(0.21, 0.30)), radius_shoulder_m=float(r_s),
+            radius_elbow_m=float(r_e), radius_wrist_m=float(r_w),
+            sink_fraction=float(rng.uniform(0.1, 0.3)),
+            camera_distance_m=float(rng.uniform(0.8, 1.1))))
+    return tuple(scenes)
 
 
-def _Clutter(scenes=CLUTTER_SCENES, tag: str = "clutter") -> dict:
-    """Forearm and upper-arm IoU on the cluttered, tilted synthetic scenes, joints detected by
-    the medial-axis detector from the noisy depth (no truth), robust mode; and with the true
-    joints beside them. The truth is the renderer's forearm and upper-arm skin labels (a sleeve
-    is not skin)."""
+def _Clutter(scenes=None, tag: str = "clutter") -> dict:
+    """Forearm and upper-arm IoU on the cluttered, tilted synthetic scenes (SyntheticArmScene
+    each), robust mode, with three sources of joints: ``detected`` (the medial-axis detector on
+    the noisy depth, no truth), ``simulated`` (SimulatedKeypointDetector's default sensor model,
+    the true joint centres projected with 2 px noise: what the simulated scan's registration
+    gets, standing in for an RGB detector such as OpenPose) and ``truejoints`` (the renderer's
+    joint pixels). The truth is the renderer's forearm and upper-arm skin labels (a sleeve is
+    not skin)."""
+    from drake_us.perception.keypoints import SimulatedKeypointDetector
     from drake_us.perception.synthetic import LABEL_FOREARM, LABEL_UPPERARM
 
+    if scenes is None:
+        scenes = [_Scene(r) for r in CLUTTER_SCENES]
     rows = []
-    for elbow, tilt, az, n, torso, hand, seed, towel, sleeve in scenes:
-        scene = SyntheticArmScene(elbow_deg=elbow, camera_tilt_deg=tilt, camera_azimuth_deg=az,
-                                  num_clutter=n, torso=torso, hand=hand, seed=seed,
-                                  towel_under_m=towel, sleeve_fraction=sleeve)
+    for scene in scenes:
+        seed = scene.seed
         frame = RenderSyntheticArm(scene, noise=DepthNoiseModel(),
                                    rng=np.random.default_rng(seed))
         half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"],
                              frame.joints_px["shoulder"])
-        row = dict(elbow_deg=round(elbow, 1), tilt_deg=round(tilt, 1), azimuth_deg=round(az, 1),
-                   clutter=n, torso=torso, hand=hand, seed=seed, towel_m=round(towel, 3),
-                   sleeve_fraction=round(sleeve, 2))
+        row = dict(elbow_deg=round(scene.elbow_deg, 1), tilt_deg=round(scene.camera_tilt_deg, 1),
+                   azimuth_deg=round(scene.camera_azimuth_deg, 1), clutter=scene.num_clutter,
+                   torso=scene.torso, hand=scene.hand, seed=seed,
+                   towel_m=round(scene.towel_under_m, 3),
+                   sleeve_fraction=round(scene.sleeve_fraction, 2),
+                   arm_m=[round(scene.upperarm_length_m, 3), round(scene.forearm_length_m, 3)],
+                   radii_m=[round(scene.radius_shoulder_m, 4), round(scene.radius_elbow_m, 4),
+                            round(scene.radius_wrist_m, 4)])
         try:
             detected = MedialAxisKeypoints(frame.intrinsics).Detect(frame.depth_m).Require()
         except DrakeUsError:
             detected = None
-        for kind, joints in (("detected", detected), ("truejoints", frame.joints_px)):
+        simulated = SimulatedKeypointDetector(frame.intrinsics).Detect(
+            frame.p_CJ, np.random.default_rng(seed)).Require()
+        for kind, joints in (("detected", detected), ("simulated", simulated),
+                             ("truejoints", frame.joints_px)):
             fo = up = 0.0
             if joints is not None:
                 try:
@@ -176,6 +211,10 @@ def _Clutter(scenes=CLUTTER_SCENES, tag: str = "clutter") -> dict:
                     pass
             row[f"{kind}_forearm"] = round(float(fo), 4)
             row[f"{kind}_upperarm_half"] = round(float(up), 4)
+        if detected is not None:
+            for name in ("shoulder", "elbow", "wrist"):
+                row[f"detected_{name}_error_px"] = round(float(np.linalg.norm(
+                    detected[name] - frame.joints_px[name])), 1)
         rows.append(row)
     keys = [k for k in rows[0] if k.endswith(("_forearm", "_upperarm_half"))]
     summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),

@@ -63,6 +63,7 @@ above the table, in paper mode within the arm's half width of the joint.
 
 import dataclasses
 import logging
+import warnings
 
 import cv2
 import numpy as np
@@ -123,11 +124,18 @@ class ArmExtractionConfig:
     support_width_m: float = 0.13
     # Robust mode: a support lower than this is the table itself (noise and a slight sag), m.
     support_min_height_m: float = 0.006
-    # Robust mode: a step up of the upper arm's crest height by this much along the search path
-    # is a sleeve's hem (cloth a few millimetres off the skin), m; the upper arm ends there.
-    # Well above the noise of a median of hem_window_m of seeds (about 0.5 mm) and the skin's
-    # own taper over it (0.1 mm); 0 disables.
-    hem_step_m: float = 0.0035
+    # Robust mode: a step up of the upper arm's height (the median across the middle of each
+    # search line, hem_band_fraction) by this much along the search path is a sleeve's hem
+    # (cloth a few millimetres off the skin), m; the upper arm ends there. Over the largest
+    # step a bare arm made (2.0 mm on the 18 station volunteers, 2.8 mm on synthetic arms of
+    # other sizes: noise and the skin's own shape); under a 6 mm sleeve's (5.9 mm at the
+    # least). A false hem costs most of the upper arm, a missed one a few millimetres of cloth
+    # taken for skin, hence nearer the sleeve's side. 0 disables.
+    hem_step_m: float = 0.004
+    # Robust mode: the hem test's height per seed is the median over the middle of its search
+    # line, this fraction of the seed->edge distance on either side (the seed pixel alone, on
+    # the crest or a flank, was noisy enough to fake a 3.5 mm step on two station volunteers).
+    hem_band_fraction: float = 0.4
     # Robust mode: the hem test compares the medians of this much path before and after, m.
     hem_window_m: float = 0.012
     # Robust mode: no hem is looked for closer than this to the elbow pixel, m (the elbow's
@@ -468,26 +476,36 @@ def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, a
 
 
 def _HemCut(search: SegmentSearch, height_mm: np.ndarray, *, step_mm: float, window_px: int,
-            start_px: float) -> None:
+            start_px: float, band_fraction: float) -> None:
     """Drops the seeds from the first hem on (in place): where the skin's height along the
     path, from the segment's first joint on, steps up by ``step_mm`` between the medians of
-    the ``window_px`` seeds before and after. height_mm: (H, W) height above the table plane,
-    mm (NaN invalid). A sleeve is a tube of cloth standing off the skin; its hem is a step in
-    the crest's height that the skin itself never makes (an upper arm thickens by about a
-    centimetre over its whole length)."""
+    the ``window_px`` seeds before and after. A seed's height is the median of height_mm
+    ((H, W) height above the table plane, mm, NaN invalid) across the middle of its search
+    line, ``band_fraction`` of its seed->edge distance either side. A sleeve is a tube of
+    cloth standing off the skin; its hem is a step in the height across the whole limb that
+    the skin itself never makes (an upper arm thickens by about a centimetre over its whole
+    length)."""
     H, W = height_mm.shape
-    uv = np.rint(search.seeds_px).astype(np.int64)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-    h = np.full(len(uv), np.nan)
-    h[inside] = height_mm[uv[inside, 1], uv[inside, 0]]
+    reach = band_fraction * search.half_width_px.min(axis=1)  # (n,) pixels
+    offsets = np.arange(-int(np.ceil(reach.max(initial=0.0))),
+                        int(np.ceil(reach.max(initial=0.0))) + 1)
+    q = np.rint(search.seeds_px[:, None, :]
+                + offsets[None, :, None] * search.normal_px[None, None, :]).astype(np.int64)
+    use = ((q[..., 0] >= 0) & (q[..., 0] < W) & (q[..., 1] >= 0) & (q[..., 1] < H)
+           & (np.abs(offsets)[None, :] <= reach[:, None]))
+    band = np.full(q.shape[:2], np.nan)
+    band[use] = height_mm[q[..., 1][use], q[..., 0][use]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a line without valid depth: NaN
+        h = np.nanmedian(band, axis=1)
     order = np.argsort(search.t_px)
     order = order[search.t_px[order] >= 0.0]
     hs, ts = h[order], search.t_px[order]
     w = max(2, window_px)
     if len(hs) < 2 * w + 1:
         return
-    with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
-        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
         win = np.lib.stride_tricks.sliding_window_view(hs, w)
         med = np.nanmedian(win, axis=1)  # med[j]: median of hs[j:j + w]
     i = np.arange(w, len(hs) - w)
@@ -650,7 +668,8 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         # sphere rounds into the upper arm there.
         _HemCut(upper, height_table_mm, step_mm=config.hem_step_m * 1e3,
                 window_px=int(round(config.hem_window_m * px_per_m)),
-                start_px=config.hem_start_m * px_per_m)
+                start_px=config.hem_start_m * px_per_m,
+                band_fraction=config.hem_band_fraction)
     side = _SideOfBisector(depth.shape, e, w, s)
     if config.mode == "robust":
         # The truth (the patient model's links) splits at the bisector plane through the joint

@@ -169,3 +169,17 @@ def test_all_volunteers_with_the_camera_30_deg_off_vertical(tmp_path):
     ious = np.array(ious)
     assert ious.mean(axis=0).min() >= 0.94
     assert ious.min() >= 0.90
+
+
+def test_no_false_hem_on_a_bare_volunteer_arm(tmp_path):
+    """V2 at 160 deg with the registration benchmark's noise and detected joints: the seed
+    pixel's height alone stepped 3.5 mm 4 cm above the elbow and the hem test cut off all but
+    that much of the upper arm (the scan's registration then had no shoulder to align)."""
+    from drake_us.perception.keypoints import MedialAxisKeypoints
+
+    frame = _Frame(tmp_path, "V2", 160)
+    depth = DepthNoiseModel().Apply(frame.depth_m, np.random.default_rng(170))
+    joints = MedialAxisKeypoints(frame.intrinsics).Detect(depth).Require()
+    r = ExtractArm(depth, frame.intrinsics, joints)
+    r0 = ExtractArm(depth, frame.intrinsics, joints, ArmExtractionConfig(hem_step_m=0.0))
+    assert r.upperarm_mask.sum() == r0.upperarm_mask.sum()
