@@ -36,7 +36,7 @@ from drake_us.segmentation.config import NetworkConfig  # noqa: E402
 from drake_us.segmentation.flow import DisFlow  # noqa: E402
 from drake_us.segmentation.networks import MakeNetwork  # noqa: E402
 from drake_us.segmentation.predict import PredictFolder  # noqa: E402
-from drake_us.segmentation.segmenter import Resample, Segmenter, TrackState  # noqa: E402
+from drake_us.segmentation.segmenter import Resample, Segmenter  # noqa: E402
 
 
 def _Segmenter(model: str) -> Segmenter:
@@ -48,14 +48,12 @@ def _Segmenter(model: str) -> Segmenter:
 
 
 def _Fps(seg: Segmenter, frames, repeat: int = 1) -> float:
-    state = TrackState()
-    for f in frames[:5]:
-        _, state = seg.Step(f, state)
+    """Frames per second of the tracked sequence (flow, network and the choice of the artery
+    that seeds the next prior), as ``segment predict`` and the scan run it."""
+    seg.Sequence(frames[:5])
     start = time.perf_counter()
-    state = TrackState()
     for _ in range(repeat):
-        for f in frames:
-            _, state = seg.Step(f, state)
+        seg.Sequence(frames)
     return repeat * len(frames) / (time.perf_counter() - start)
 
 

@@ -1,11 +1,11 @@
 """The paper's Table I: dice, precision and recall (mean +- SD) per unseen volunteer and network,
 plus the frame-to-frame jitter of the mask centroid and a PNG of frames with both contours.
 
-Each sweep is segmented in frame order at the frames' size, the OF-UNet feeding on its own previous
-output. Frames whose truth holds no artery are left out of the means (counted as ``empty_truth``).
-Beside the whole mask's scores, ``tracked_dice`` scores only the component the centering follows
-(``centering.TrackedComponentMask`` frame by frame, 4 mm gate): it tells false blobs elsewhere in
-the image apart from a poor outline of the artery itself.
+Each sweep is segmented in frame order at the frames' size and tracked as the scan tracks it
+(``segmenter.TrackSequence``: the OF-UNet's prior is the previous frame's tracked artery). Frames
+whose truth holds no artery are left out of the means (counted as ``empty_truth``). Beside the
+whole mask's scores, ``tracked_dice`` scores only the component the centering follows (4 mm gate):
+it tells false blobs elsewhere in the image apart from a poor outline of the artery itself.
 """
 
 from __future__ import annotations
@@ -18,10 +18,9 @@ import numpy as np
 
 from drake_us.errors import DrakeUsError
 from drake_us.imaging.frame_folder import LoadFrameFolder
-from drake_us.segmentation.centering import TrackedComponentMask
 from drake_us.segmentation.data import ListSweeps
 from drake_us.segmentation.metrics import Centroid, CentroidJitter, FrameScores
-from drake_us.segmentation.segmenter import Segmenter
+from drake_us.segmentation.segmenter import Segmenter, TrackRules, TrackSequence
 
 METRICS = ("dice", "precision", "recall")
 # The centering's track gate (CenteringConfig.track_gate_m), m.
@@ -29,26 +28,23 @@ TRACK_GATE_M = 0.004
 
 
 def EvaluateFolder(segmenter: Segmenter, root) -> dict:
-    """Per-frame scores of one frame folder: {"dice": [...], ..., "jitter_px", "jitter_m", "masks"}."""
+    """Per-frame scores of one frame folder: {"dice": [...], ..., "jitter_px", "jitter_m", "masks"},
+    the sweep tracked as the scan tracks it (segmenter.TrackSequence, the centering's 4 mm gate,
+    no plan)."""
     folder = LoadFrameFolder(root, require_masks=True)
     if len(folder) == 0:
         raise DrakeUsError(f"the frame folder {root} holds no frames.")
-    state = None
     sx = folder.geometry.pixel_spacing_m[0]
     scores, tracked, pred_c, true_c, masks, empty = [], [], [], [], [], 0
-    track = (np.nan, np.nan)
-    for i in range(len(folder)):
-        mask, state = segmenter.Step(folder.Frame(i), state)
+    frames = (folder.Frame(i) for i in range(len(folder)))
+    for i, t in enumerate(TrackSequence(segmenter, frames, TrackRules(gate_px=TRACK_GATE_M / sx))):
         truth = folder.Mask(i)
-        masks.append(mask)
-        pred_c.append(Centroid(mask))
+        masks.append(t.mask)
+        pred_c.append(Centroid(t.mask))
         true_c.append(Centroid(truth))
-        found = TrackedComponentMask(mask, track, TRACK_GATE_M / sx)
-        if found is not None:
-            track = tuple(found[1])
         if truth.any():
-            scores.append(FrameScores(mask, truth))
-            tracked.append(FrameScores(found[0], truth)[0] if found is not None else 0.0)
+            scores.append(FrameScores(t.mask, truth))
+            tracked.append(FrameScores(t.artery, truth)[0] if t.artery is not None else 0.0)
         else:
             empty += 1
     scores = np.asarray(scores).reshape(-1, 3)
@@ -104,7 +100,9 @@ def ContourFigure(path, data_root, volunteers, segmenters: dict, *, per_voluntee
         folder = LoadFrameFolder(entry.path, require_masks=True)
         n = len(folder)
         picks = np.linspace(n // 4, n - 1, per_volunteer).astype(int)
-        masks = {name: seg.Sequence(folder.Frame(i) for i in range(picks[-1] + 1)) for name, seg in segmenters.items()}
+        rules = TrackRules(gate_px=TRACK_GATE_M / folder.geometry.pixel_spacing_m[0])
+        masks = {name: seg.Sequence((folder.Frame(i) for i in range(picks[-1] + 1)), rules)
+                 for name, seg in segmenters.items()}
         for i in picks:
             tile = cv2.cvtColor(folder.Frame(i), cv2.COLOR_GRAY2BGR)
             for mask, colour in [(folder.Mask(i), (0, 255, 0))] + [(masks[k][i], colours[j]) for j, k in enumerate(masks)]:

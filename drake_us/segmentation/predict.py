@@ -26,12 +26,13 @@ def FramePaths(root) -> list[Path]:
 
 
 def PredictFolder(segmenter: Segmenter, frames_dir, out_dir) -> int:
-    """Writes ``out_dir/masks/000000.png ...`` (0/255, each frame's size); returns the count."""
+    """Writes ``out_dir/masks/000000.png ...`` (0/255, each frame's size); returns the count.
+    The sweep is tracked (``Segmenter.Sequence``): the OF-UNet's prior is the previous frame's
+    tracked artery; each mask written is the network's whole output."""
     paths = FramePaths(frames_dir)
     masks_dir = Path(out_dir) / "masks"
     masks_dir.mkdir(parents=True, exist_ok=True)
-    state = None
-    for i, path in enumerate(paths):
-        mask, state = segmenter.Step(ReadGrey(path, "frame"), state)
+    frames = (ReadGrey(path, "frame") for path in paths)
+    for i, mask in enumerate(segmenter.Sequence(frames)):
         cv2.imwrite(str(masks_dir / FrameName(i)), mask.astype(np.uint8) * 255)
     return len(paths)

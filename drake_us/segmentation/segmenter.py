@@ -1,17 +1,20 @@
-"""Frame-by-frame artery segmentation and tracking: the functional core of prediction and of
-the ArterySegmenter system.
+"""Frame-by-frame artery segmentation and tracking: the functional core of prediction, of the
+evaluation and of the ArterySegmenter system.
 
-:func:`SegmentFrame` takes one frame and the previous :class:`TrackState` and returns the mask and
-the next state; the OF-UNet feeds on its own previous output (warped by the flow, Eq. 1), the
-U-Net ignores it. The network runs at ``input_size_px`` and its probabilities are resampled back
-to the frame's size. :func:`TrackFrame` adds the choice of the tracked artery among the mask's
-blobs and a second look by a single-frame network where the tracking network lost it.
+:meth:`Segmenter.Step` takes one frame and the previous :class:`TrackState` and returns the mask
+and the next state; the OF-UNet's attention feeds on the previous mask (warped by the flow,
+Eq. 1), the U-Net ignores it. The network runs at ``input_size_px`` and its probabilities are
+resampled back to the frame's size. :func:`TrackFrame` adds the choice of the tracked artery
+among the mask's blobs, re-seeds the OF-UNet's prior with that artery alone, and takes a second
+look with a single-frame network where the tracking network lost it; :meth:`Segmenter.Sequence`
+and :func:`TrackSequence` run it over a sweep.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
 import math
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -29,7 +32,18 @@ class TrackState:
     """What carries over from one frame to the next (at the network's input size S)."""
 
     frame: np.ndarray | None = None  # (S, S) uint8, the previous frame resampled
-    mask: np.ndarray | None = None   # (S, S) bool, the previous output
+    mask: np.ndarray | None = None   # (S, S) bool, the previous mask (TrackFrame: the artery's)
+
+
+class TrackedFrame(NamedTuple):
+    """One frame of :func:`TrackFrame`: the network's whole ``mask`` (H, W) bool, the next
+    ``state``, the tracked artery's ``centroid_uv`` (2,) px (None: not found) and its
+    component ``artery`` (H, W) bool (None: not found)."""
+
+    mask: np.ndarray
+    state: TrackState
+    centroid_uv: np.ndarray | None
+    artery: np.ndarray | None
 
 
 def CheckFrame(frame) -> np.ndarray:
@@ -98,30 +112,29 @@ class Segmenter:
             prob = cv2.resize(prob, (frame.shape[1], frame.shape[0]), interpolation=cv2.INTER_LINEAR)
         return prob > self.threshold, TrackState(frame=small, mask=small_mask)
 
-    def Sequence(self, frames) -> list[np.ndarray]:
-        """Masks (H, W) bool of an iterable of frames, in order, each step feeding the next."""
-        state, out = TrackState(), []
-        for frame in frames:
-            mask, state = self.Step(frame, state)
-            out.append(mask)
-        return out
+    def Sequence(self, frames, rules: "TrackRules | None" = None) -> list[np.ndarray]:
+        """Masks (H, W) bool of an iterable of frames, in order, tracked as
+        :func:`TrackSequence` does (the OF-UNet's prior is the tracked artery)."""
+        return [t.mask for t in TrackSequence(self, frames, rules)]
 
 
 def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
                expected_u: float = math.nan, rules: TrackRules = TrackRules(),
-               fallback: Segmenter | None = None):
-    """One frame of tracking: (mask (H, W) bool, next TrackState, centroid (u, v) px of the tracked
-    artery or None).
+               fallback: Segmenter | None = None) -> TrackedFrame:
+    """One frame of tracking (:class:`TrackedFrame`).
 
     ``previous_uv``: the track's centroid in the previous frame, px (NaN: none); ``expected_u``:
-    the column where the plan puts the artery, px (NaN: no plan). ``fallback``: a single-frame
-    network that looks again where the tracking network's mask holds no tracked artery (the
-    OF-UNet feeds on its own previous mask, so once it has lost the artery its attention stays on
-    what it still sees). The fallback's find counts only where a new track would start on it too
-    (the largest component within the plan's leash): where the OF-UNet let go of a small blob of
-    the other branch, the fallback that simply continued the track kept it on that branch while
-    the artery lay beside it (V1 at 140 deg, path moved 4 mm). What the fallback finds is then the
-    output, and its tracked component alone re-seeds the prior.
+    the column where the plan puts the artery, px (NaN: no plan). The next frame's prior is the
+    tracked artery's component alone (none when it was not found), not the network's whole
+    output: a false blob that the OF-UNet's prior carried forward lived on for several frames
+    (hard test sweeps of V5: dice 0.745 +- 0.140 fed the whole output, 0.859 +- 0.085 fed the
+    artery, the U-Net 0.819 +- 0.117). ``fallback``: a single-frame network that looks again
+    where the tracking network's mask holds no tracked artery (once the OF-UNet has lost the
+    artery its attention stays on what it still sees). The fallback's find counts only where a
+    new track would start on it too (the largest component within the plan's leash): where the
+    OF-UNet let go of a small blob of the other branch, the fallback that simply continued the
+    track kept it on that branch while the artery lay beside it (V1 at 140 deg, path moved
+    4 mm). What the fallback finds is then the output.
     """
     mask, nxt = segmenter.Step(frame, track)
     found = TrackedComponentMask(mask, previous_uv, rules.gate_px, expected_u=expected_u, leash_px=rules.leash_px)
@@ -136,7 +149,23 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
                 found = None
         if found is not None:
             mask = mask_fb
-            small = cv2.resize(found[0].astype(np.uint8), (segmenter.size, segmenter.size),
-                               interpolation=cv2.INTER_NEAREST) > 0
-            nxt = dc.replace(nxt, mask=small)
-    return mask, nxt, (None if found is None else np.asarray(found[1], float))
+    if nxt.mask is not None:
+        size = nxt.mask.shape
+        nxt = dc.replace(nxt, mask=np.zeros(size, bool) if found is None else cv2.resize(
+            found[0].astype(np.uint8), (size[1], size[0]), interpolation=cv2.INTER_NEAREST) > 0)
+    if found is None:
+        return TrackedFrame(mask, nxt, None, None)
+    return TrackedFrame(mask, nxt, np.asarray(found[1], float), found[0])
+
+
+def TrackSequence(segmenter: Segmenter, frames, rules: TrackRules | None = None):
+    """Yields :class:`TrackedFrame` for an iterable of frames in order, each feeding the next;
+    no plan (the largest blob starts a track). ``rules``: default :class:`TrackRules`' gate."""
+    rules = rules or TrackRules()
+    state, uv = TrackState(), (math.nan, math.nan)
+    for frame in frames:
+        tracked = TrackFrame(segmenter, frame, state, uv, rules=rules)
+        state = tracked.state
+        if tracked.centroid_uv is not None:
+            uv = tuple(tracked.centroid_uv)
+        yield tracked

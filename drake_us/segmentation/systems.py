@@ -16,7 +16,8 @@ from drake_us.planning.blending import BlendingConfig
 from drake_us.segmentation import centering as law
 from drake_us.segmentation.centering import CenteringLaw
 from drake_us.segmentation.config import CenteringConfig
-from drake_us.segmentation.segmenter import Segmenter, TrackFrame, TrackRules, TrackState
+from drake_us.segmentation.segmenter import (Segmenter, TrackedFrame, TrackFrame, TrackRules,
+                                             TrackState)
 
 _log = logging.getLogger(__name__)
 
@@ -134,7 +135,7 @@ class ArterySegmenter(LeafSystem):
                 if why == "blank frame":
                     new.mask = np.zeros(_AsArray(self._image_port.Eval(context)).shape, bool)
             else:
-                self._Finish(new, *self._Track(frame, old.track, old.centroid, self._Expected(context)))
+                self._Finish(new, self._Track(frame, old.track, old.centroid, self._Expected(context)))
         self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
@@ -157,10 +158,10 @@ class ArterySegmenter(LeafSystem):
         return TrackFrame(self._segmenter, frame, track, previous_uv, expected_u=expected_u, rules=self._rules,
                           fallback=self._fallback)
 
-    def _Finish(self, new: SegmenterState, mask, track, uv) -> None:
-        new.mask, new.track = mask, track
-        if uv is not None:
-            new.centroid, new.visible, new.message = np.asarray(uv, float), True, ""
+    def _Finish(self, new: SegmenterState, tracked: TrackedFrame) -> None:
+        new.mask, new.track = tracked.mask, tracked.state
+        if tracked.centroid_uv is not None:
+            new.centroid, new.visible, new.message = tracked.centroid_uv, True, ""
         else:
             new.message = "no artery in the frame"
 
@@ -191,7 +192,7 @@ class ArterySegmenter(LeafSystem):
             result = (future.result() if future is not None
                       else self._Track(frame, old.track, previous_uv, expected_u))
             new.frame_t_s = t_frame
-            self._Finish(new, *result)
+            self._Finish(new, result)
         if stamp > newest and self._image_port.HasValue(context):
             frame, why = self._ReadFrame(context)
             if frame is None:

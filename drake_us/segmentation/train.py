@@ -79,8 +79,9 @@ class PlateauSchedule:
 
 
 def ValidationDice(model: str, config: SegmentationConfig, net, sweeps, max_frames: int) -> float:
-    """Mean dice over up to ``max_frames`` validation frames, tracked sweep by sweep (the OF-UNet on
-    its own previous output), at the network's input size."""
+    """Mean dice over up to ``max_frames`` validation frames, tracked sweep by sweep
+    (``Segmenter.Sequence``: the OF-UNet's prior is the tracked artery), at the network's input
+    size."""
     seg = Segmenter(model, config.network, net, flow_config=config.flow)
     scores, left = [], max_frames
     for s in sweeps:

@@ -69,13 +69,34 @@ def test_segmentation_fallback_looks_again_and_reseeds_the_prior():
     rules = TrackRules(gate_px=8.0, leash_px=12.0)
     lost = _Fixed(np.zeros((64, 64), bool))
     # without a fallback the lost artery stays lost
-    mask, track, uv = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules)
+    mask, track, uv, _ = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules)
     assert uv is None and not mask.any()
-    mask, track, uv = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules,
+    mask, track, uv, _ = TrackFrame(lost, frame, None, (33.0, 33.0), expected_u=32.0, rules=rules,
                                  fallback=_Fixed(found))
     assert np.allclose(uv, (32.5, 32.5)) and mask.sum() == found.sum()
     # the prior is the tracked artery alone, at the network's size, not the vein
     assert track.mask.shape == (32, 32) and track.mask[16, 16] and not track.mask[:10, 28:].any()
+
+
+def test_segmentation_prior_is_the_tracked_artery_alone():
+    """A false blob in the OF-UNet's output is not fed back as its next prior (it lived on for
+    several frames on hard sweeps); the output itself stays the whole mask."""
+    from drake_us.segmentation.segmenter import TrackFrame, TrackRules
+
+    frame = np.full((64, 64), 100, np.uint8)
+    artery = np.zeros((64, 64), bool)
+    artery[30:36, 30:36] = True
+    seen = artery.copy()
+    seen[2:20, 56:64] = True     # a false blob far from the track
+    rules = TrackRules(gate_px=8.0)
+    t = TrackFrame(_Fixed(seen), frame, None, (33.0, 33.0), rules=rules)
+    assert np.array_equal(t.mask, seen) and np.array_equal(t.artery, artery)
+    assert np.allclose(t.centroid_uv, (32.5, 32.5))
+    assert t.state.mask.shape == (32, 32) and t.state.mask[16, 16]
+    assert not t.state.mask[:10, 28:].any()
+    # the artery lost: no prior at all (not the blob)
+    t = TrackFrame(_Fixed(seen & ~artery), frame, None, (33.0, 33.0), rules=rules)
+    assert t.centroid_uv is None and t.artery is None and not t.state.mask.any()
 
 
 def test_segmentation_fallback_never_keeps_a_track_a_new_one_would_not_take():
@@ -87,12 +108,12 @@ def test_segmentation_fallback_never_keeps_a_track_a_new_one_would_not_take():
     seen[28:40, 38:50] = True    # the artery beside it, within the plan's leash
     rules = TrackRules(gate_px=8.0, leash_px=20.0)
     lost = _Fixed(np.zeros((64, 64), bool))
-    mask, track, uv = TrackFrame(lost, frame, None, (31.0, 31.0), expected_u=32.0, rules=rules,
+    mask, track, uv, _ = TrackFrame(lost, frame, None, (31.0, 31.0), expected_u=32.0, rules=rules,
                                  fallback=_Fixed(seen))
     # the track drops (the next frame starts on the artery) instead of staying on the branch
     assert uv is None and not mask.any()
     # with the track lost already, the fallback starts it on the artery
-    mask, track, uv = TrackFrame(lost, frame, None, (math.nan, math.nan), expected_u=32.0, rules=rules,
+    mask, track, uv, _ = TrackFrame(lost, frame, None, (math.nan, math.nan), expected_u=32.0, rules=rules,
                                  fallback=_Fixed(seen))
     assert np.allclose(uv, (43.5, 33.5))
 
