@@ -1,10 +1,11 @@
 """Perception figures: extraction time per 640 x 576 frame, and (``--station``) the mask IoU table
-over the volunteers at 120/140/160 deg in the simulated station (Drake's VTK renderer), for both
-modes, with the depth noise model and ideal; ``--tilt-deg 30`` adds the table for a camera 30 deg
-off vertical; ``--clutter`` the IoU table on 14 cluttered, tilted scenes (CLUTTER_SCENES: boxes,
-bottles and a towel fold beside the arm, a folded towel under the forearm, a sleeve on the upper
-arm, the torso at the shoulder, a hand, the camera tilted 15-30 deg), ``--clutter-heldout N`` on
-N more drawn at random (held out: not the scenes the extraction was tuned on). In each row the
+over the volunteers at 120/140/160 deg in the simulated station (Drake's VTK renderer), for the
+three modes (robust, cluttered, paper), with the depth noise model and ideal; ``--tilt-deg 30``
+adds the table for a camera 30 deg off vertical; ``--clutter`` the IoU table on 14 cluttered,
+tilted scenes in cluttered mode (CLUTTER_SCENES: boxes, bottles and a towel fold beside the arm, a
+folded towel under the forearm, a sleeve on the upper arm, the torso at the shoulder, a hand, the
+camera tilted 15-30 deg), ``--clutter-heldout N`` on N more drawn at random on arms of other
+sizes (held out: not the scenes the extraction was tuned on). In each station row the
 joints are detected from that depth image (``detected_*``: the medial-axis detector, with its
 error against the true joints in pixels); the same extraction fed
 the renderer's true joints stands beside it (``truejoints_*``, the old figures). The IoU is
@@ -28,7 +29,8 @@ import numpy as np
 from drake_us.errors import DrakeUsError
 from drake_us.perception.camera import DepthNoiseModel
 from drake_us.perception.clouds import MaskCloud
-from drake_us.perception.extraction import ArmExtractionConfig, ElbowSideHalf, ExtractArm, MaskIoU
+from drake_us.perception.extraction import (EXTRACTION_MODES, ArmExtractionConfig, ElbowSideHalf,
+                                            ExtractArm, MaskIoU)
 from drake_us.perception.keypoints import MedialAxisKeypoints
 from drake_us.perception.synthetic import RenderSyntheticArm, SyntheticArmScene
 
@@ -38,7 +40,7 @@ def _Timing(repeats: int) -> dict:
         SyntheticArmScene(elbow_deg=140, camera_tilt_deg=20, num_clutter=4, torso=True),
         noise=DepthNoiseModel(), rng=np.random.default_rng(0))
     out = {}
-    for mode in ("robust", "paper"):
+    for mode in EXTRACTION_MODES:
         config = ArmExtractionConfig(mode=mode)
         ExtractArm(frame.depth_m, frame.intrinsics, frame.joints_px, config)  # warm-up
         t = []
@@ -85,7 +87,7 @@ def _Station(tilt_deg: float = 0.0) -> dict:
                                                             - frame.joints_px[name])), 1))
                     for joints_kind, joints in (("detected", detected), ("truejoints",
                                                                          frame.joints_px)):
-                        for mode in ("robust", "paper"):
+                        for mode in EXTRACTION_MODES:
                             key = f"{joints_kind}_{mode}_{noisy}"
                             if joints is None:
                                 row[f"{key}_forearm"] = row[f"{key}_upperarm_half"] = 0.0
@@ -166,12 +168,13 @@ def HeldOutClutterScenes(first_seed: int, count: int) -> tuple:
 
 def _Clutter(scenes=None, tag: str = "clutter") -> dict:
     """Forearm and upper-arm IoU on the cluttered, tilted synthetic scenes (SyntheticArmScene
-    each), robust mode, with three sources of joints: ``detected`` (the medial-axis detector on
+    each), cluttered mode, with three sources of joints: ``detected`` (the medial-axis detector on
     the noisy depth, no truth), ``simulated`` (SimulatedKeypointDetector's default sensor model,
     the true joint centres projected with 2 px noise: what the simulated scan's registration
     gets, standing in for an RGB detector such as OpenPose) and ``truejoints`` (the renderer's
-    joint pixels). The truth is the renderer's forearm and upper-arm skin labels (a sleeve is
-    not skin)."""
+    joint pixels); and robust mode (the scan's default) with the true joints
+    (``truejoints_robust``). The truth is the renderer's forearm and upper-arm skin labels (a
+    sleeve is not skin)."""
     from drake_us.perception.keypoints import SimulatedKeypointDetector
     from drake_us.perception.synthetic import LABEL_FOREARM, LABEL_UPPERARM
 
@@ -198,12 +201,15 @@ def _Clutter(scenes=None, tag: str = "clutter") -> dict:
             detected = None
         simulated = SimulatedKeypointDetector(frame.intrinsics).Detect(
             frame.p_CJ, np.random.default_rng(seed)).Require()
-        for kind, joints in (("detected", detected), ("simulated", simulated),
-                             ("truejoints", frame.joints_px)):
+        for kind, joints, mode in (("detected", detected, "cluttered"),
+                                   ("simulated", simulated, "cluttered"),
+                                   ("truejoints", frame.joints_px, "cluttered"),
+                                   ("truejoints_robust", frame.joints_px, "robust")):
             fo = up = 0.0
             if joints is not None:
                 try:
-                    r = ExtractArm(frame.depth_m, frame.intrinsics, joints)
+                    r = ExtractArm(frame.depth_m, frame.intrinsics, joints,
+                                   ArmExtractionConfig(mode=mode))
                     fo = MaskIoU(r.forearm_mask, frame.labels == LABEL_FOREARM)
                     up = MaskIoU(r.upperarm_mask & half,
                                  (frame.labels == LABEL_UPPERARM) & half)

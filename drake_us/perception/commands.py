@@ -34,9 +34,10 @@ def Register(subparsers) -> None:
                    help="detector for --color (default: the config's, medial-axis)")
     p.add_argument("--openpose-prototxt", type=Path, help="OpenPose pose_deploy .prototxt")
     p.add_argument("--openpose-model", type=Path, help="OpenPose .caffemodel")
-    p.add_argument("--mode", choices=("robust", "paper"),
+    p.add_argument("--mode", choices=("robust", "cluttered", "paper"),
                    help="robust (default): feature on height above the fitted table; "
-                        "paper: raw depth")
+                        "cluttered: robust, and a towel under the arm, a sleeve's hem, the "
+                        "elbow split in 3D; paper: raw depth")
     p.add_argument("--voxel-size", type=float, help="cloud voxel size, metres (default 0.003)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.set_defaults(func=_Run)

@@ -44,13 +44,16 @@ Two modes:
   never passes the first table sample or rise. Rises and table samples also end a line before
   the feature fires.
 
-Robust mode also takes the height above what the arm rests on, not above the table
+Cluttered mode (``cluttered``: for rooms where the arm lies on a towel or in a sleeve) is robust
+mode that also takes the height above what the arm rests on, not above the table
 (:func:`SupportHeight`: a folded towel under the forearm is "table" for the flank that runs down
 onto it), runs the growth rule both ways along the path (one line stopped short no longer
 notches the lines after it), ends the upper arm at a sleeve's hem (a step up of the crest along
 the path: cloth is not skin) and splits the segments at the elbow's bisector plane in 3D (a
 vertical plane through the joint centre estimated on the elbow pixel's ray: under a tilted
-camera the skin above the elbow projects off the joint pixel).
+camera the skin above the elbow projects off the joint pixel). It is not the scan's default: with
+it the 18-case scan table went from 18 completed / 16 within the limits to 16 / 14 (a pose out of
+reach, an artery lost), while the registration's figures moved by about their round-off.
 
 Segment masks are filled between the edge points of neighbouring seeds, split at the elbow by the
 bisector of the two segment directions (the same split the patient model's links use); invalid
@@ -74,13 +77,16 @@ from drake_us.perception.camera import CameraIntrinsics, CleanDepth
 _log = logging.getLogger(__name__)
 
 JOINT_NAMES = ("shoulder", "elbow", "wrist")
+EXTRACTION_MODES = ("robust", "cluttered", "paper")
 
 
 @dataclasses.dataclass
 class ArmExtractionConfig:
     """Settings of :func:`ExtractArm` (defaults reproduce the authors' values)."""
 
-    # "robust" (feature on plane-rectified depth, table/rise stops) or "paper" (raw depth).
+    # "robust" (feature on plane-rectified depth, table/rise stops), "cluttered" (robust, and
+    # what the arm rests on, the growth rule both ways, the sleeve's hem and the 3D elbow split:
+    # the module docstring) or "paper" (raw depth).
     mode: str = "robust"
     # Pixel distance k between the two samples of the feature f(i) = I^2(P_i) - I^2(P_{i-k}).
     k: int = 2
@@ -109,22 +115,22 @@ class ArmExtractionConfig:
     # Robust mode: how far past the feature's first edge the walk may go on to the silhouette
     # jump, the table or a rise, pixels.
     edge_refine_px: int = 48
-    # Robust mode: where a joint centre lies on its pixel's ray, as a fraction of the skin's
+    # Cluttered mode: where a joint centre lies on its pixel's ray, as a fraction of the skin's
     # crest height above what it rests on near that pixel: a limb resting on a table has its
     # axis a little under half its top's height (flattened where it rests); used to split the
     # segments at the elbow's bisector plane in 3D.
     joint_height_fraction: float = 0.45
-    # Robust mode: the crest above a joint is the highest skin this close to its pixel, m: less
+    # Cluttered mode: the crest above a joint is the highest skin this close to its pixel, m: less
     # than the thinnest limb's radius (about 2.5 cm at the wrist), so clutter 12 mm beyond the
     # skin stays out of it, more than a detector's usual offset from the crest.
     joint_crest_radius_m: float = 0.015
-    # Robust mode: what the arm rests on (a towel under the forearm, the table) is the height's
+    # Cluttered mode: what the arm rests on (a towel under the forearm, the table) is the height's
     # grey opening with a disc this wide, m: wider than any limb seen from above (an upper
     # arm is about 0.1 m across, in a sleeve a little more), narrower than a folded towel.
     support_width_m: float = 0.13
-    # Robust mode: a support lower than this is the table itself (noise and a slight sag), m.
+    # Cluttered mode: a support lower than this is the table itself (noise and a slight sag), m.
     support_min_height_m: float = 0.006
-    # Robust mode: a step up of the upper arm's height (the median across the middle of each
+    # Cluttered mode: a step up of the upper arm's height (the median across the middle of each
     # search line, hem_band_fraction) by this much along the search path is a sleeve's hem
     # (cloth a few millimetres off the skin), m; the upper arm ends there. Over the largest
     # step a bare arm made (2.0 mm on the 18 station volunteers, 2.8 mm on synthetic arms of
@@ -132,13 +138,13 @@ class ArmExtractionConfig:
     # least). A false hem costs most of the upper arm, a missed one a few millimetres of cloth
     # taken for skin, hence nearer the sleeve's side. 0 disables.
     hem_step_m: float = 0.004
-    # Robust mode: the hem test's height per seed is the median over the middle of its search
+    # Cluttered mode: the hem test's height per seed is the median over the middle of its search
     # line, this fraction of the seed->edge distance on either side (the seed pixel alone, on
     # the crest or a flank, was noisy enough to fake a 3.5 mm step on two station volunteers).
     hem_band_fraction: float = 0.4
-    # Robust mode: the hem test compares the medians of this much path before and after, m.
+    # Cluttered mode: the hem test compares the medians of this much path before and after, m.
     hem_window_m: float = 0.012
-    # Robust mode: no hem is looked for closer than this to the elbow pixel, m (the elbow's
+    # Cluttered mode: no hem is looked for closer than this to the elbow pixel, m (the elbow's
     # rounding into the upper arm, and the detector's elbow may sit a few centimetres off).
     hem_start_m: float = 0.04
     # Robust mode: a sample this close to the table plane is table, metres.
@@ -422,7 +428,7 @@ def _Growth(dist, limit):
 
 
 def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, after_px,
-                   rise_stops, floor_mm):
+                   rise_stops, both_ways, floor_mm):
     """Runs one segment from ``start`` to ``end`` (pixels); extension seeds before/after."""
     path = end - start
     length = float(np.linalg.norm(path))
@@ -442,8 +448,8 @@ def _SearchSegment(image, start, end, *, step_mm, config, px_per_m, before_px, a
     n_main, n_after = len(t_main), len(t_after)
     lim = config.growth_limit_px * sp
     main = _Growth(dist[:n_main + n_after], lim)
-    if rise_stops:
-        # Robust mode runs the rule both ways along the path and keeps the wider: one line that
+    if both_ways:
+        # Cluttered mode runs the rule both ways along the path and keeps the wider: one line that
         # stops short (dropout at its edge, a towel's unsupported corner beside it) capped every
         # line after it, regrowing one pixel a seed (notches of 15 px along the forearm), while
         # a leak is still capped from both of its ends.
@@ -613,8 +619,11 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
     ``clean=False``: ``depth_m`` is already ``CleanDepth``'s output (float32, NaN = invalid).
     """
     config = config or ArmExtractionConfig()
-    if config.mode not in ("robust", "paper"):
-        raise DrakeUsError(f"Unknown extraction mode '{config.mode}' (robust or paper).")
+    if config.mode not in EXTRACTION_MODES:
+        raise DrakeUsError(f"Unknown extraction mode '{config.mode}' "
+                           f"({', '.join(EXTRACTION_MODES)}).")
+    robust = config.mode != "paper"
+    cluttered = config.mode == "cluttered"
     depth = CleanDepth(depth_m) if clean else depth_m
     intrinsics.CheckImage(depth, "depth image")
     joints = CheckJoints(joints_px, intrinsics)
@@ -645,7 +654,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
         raise DrakeUsError("No valid depth under the shoulder, elbow and wrist pixels.")
     px_per_m = intrinsics.fx / float(np.median(zs))
     support_m = None
-    if config.mode == "robust":
+    if cluttered:
         # The search runs on the height above what the arm rests on (a towel under the forearm
         # lifts it off the table): the support's top plays the table's part in the floor rule,
         # and the flank that runs down onto it ends there instead of walking on to its edge.
@@ -654,14 +663,14 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
                                   plane[:3])
         image = image + support_m * np.float32(1e3)
     ext_px = config.elbow_extension_m * px_per_m
-    common = dict(config=config, px_per_m=px_per_m, rise_stops=config.mode == "robust",
+    common = dict(config=config, px_per_m=px_per_m, rise_stops=robust, both_ways=cluttered,
                   floor_mm=floor_mm)
     fore = _SearchSegment(image, w, e, step_mm=config.forearm_step_mm,
                           before_px=config.wrist_extension_m * px_per_m,
                           after_px=ext_px, **common)
     upper = _SearchSegment(image, e, s, step_mm=config.upperarm_step_mm, before_px=ext_px,
                            after_px=config.shoulder_extension_m * px_per_m, **common)
-    if config.mode == "robust" and config.hem_step_m > 0:
+    if cluttered and config.hem_step_m > 0:
         # A sleeve on the upper arm is not skin (the probe cannot scan through it, and the
         # registration must not fit the atlas's skin to cloth standing off it): the upper arm
         # ends at the hem. The first centimetres from the elbow are left out: the elbow's
@@ -671,7 +680,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
                 start_px=config.hem_start_m * px_per_m,
                 band_fraction=config.hem_band_fraction)
     side = _SideOfBisector(depth.shape, e, w, s)
-    if config.mode == "robust":
+    if cluttered:
         # The truth (the patient model's links) splits at the bisector plane through the joint
         # centre; under a tilted camera the skin above the elbow projects a centimetre or so off
         # the joint pixel, so the image bisector through it hands a band of upper arm to the
@@ -685,7 +694,7 @@ def ExtractArm(depth_m: np.ndarray, intrinsics: CameraIntrinsics, joints_px: dic
     # Invalid pixels inside the outline stay in the masks (the clouds skip them).
     fore_mask = _Polygon(fore, depth.shape) & side
     upper_mask = _Polygon(upper, depth.shape) & ~side
-    if config.mode == "robust":
+    if robust:
         height = plane[3] * 1e3 - image
         on_arm = ~(height <= config.table_height_floor_m * 1e3)  # NaN (invalid) stays
         fore_mask &= on_arm

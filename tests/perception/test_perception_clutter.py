@@ -14,6 +14,8 @@ from drake_us.perception.synthetic import (
     LABEL_CLUTTER, LABEL_FOREARM, LABEL_HAND, LABEL_SLEEVE, LABEL_UPPERARM, ArmSurfacePoints,
     RenderSyntheticArm, SyntheticArmScene, _ArmJoints)
 
+CLUTTERED = ArmExtractionConfig(mode="cluttered")
+
 
 @pytest.fixture(scope="module")
 def towel_arm():
@@ -35,7 +37,7 @@ def sleeve_arm():
 
 def _Ious(frame, joints=None):
     joints = frame.joints_px if joints is None else joints
-    r = ExtractArm(frame.depth_m, frame.intrinsics, joints)
+    r = ExtractArm(frame.depth_m, frame.intrinsics, joints, CLUTTERED)
     half = ElbowSideHalf(frame.depth_m.shape, frame.joints_px["elbow"], frame.joints_px["shoulder"])
     return (MaskIoU(r.forearm_mask, frame.labels == LABEL_FOREARM),
             MaskIoU(r.upperarm_mask & half, (frame.labels == LABEL_UPPERARM) & half), r)
@@ -105,14 +107,20 @@ def test_upper_arm_ends_at_the_sleeve_hem(sleeve_arm):
     assert on_sleeve < 0.03 * r.upperarm_mask.sum()
     # Without the hem test the mask runs on over the sleeve.
     r0 = ExtractArm(sleeve_arm.depth_m, sleeve_arm.intrinsics, sleeve_arm.joints_px,
-                    ArmExtractionConfig(hem_step_m=0.0))
+                    ArmExtractionConfig(mode="cluttered", hem_step_m=0.0))
     assert (r0.upperarm_mask & (sleeve_arm.labels == LABEL_SLEEVE)).sum() > 5 * max(on_sleeve, 1)
 
 
+def test_robust_mode_the_scan_default_has_no_hem(sleeve_arm):
+    r = ExtractArm(sleeve_arm.depth_m, sleeve_arm.intrinsics, sleeve_arm.joints_px)
+    assert (r.upperarm_mask & (sleeve_arm.labels == LABEL_SLEEVE)).sum() > 2000
+
+
 def test_no_hem_on_a_bare_arm(cluttered_arm):
-    r = ExtractArm(cluttered_arm.depth_m, cluttered_arm.intrinsics, cluttered_arm.joints_px)
+    r = ExtractArm(cluttered_arm.depth_m, cluttered_arm.intrinsics, cluttered_arm.joints_px,
+                   CLUTTERED)
     r0 = ExtractArm(cluttered_arm.depth_m, cluttered_arm.intrinsics, cluttered_arm.joints_px,
-                    ArmExtractionConfig(hem_step_m=0.0))
+                    ArmExtractionConfig(mode="cluttered", hem_step_m=0.0))
     half = ElbowSideHalf(cluttered_arm.depth_m.shape, cluttered_arm.joints_px["elbow"],
                          cluttered_arm.joints_px["shoulder"])
     assert (r.upperarm_mask & half).sum() == (r0.upperarm_mask & half).sum()
@@ -124,7 +132,7 @@ def test_elbow_split_in_3d_under_a_tilted_camera():
     frame = RenderSyntheticArm(
         SyntheticArmScene(elbow_deg=120, camera_tilt_deg=30, camera_azimuth_deg=0),
         noise=DepthNoiseModel(), rng=np.random.default_rng(8))
-    r = ExtractArm(frame.depth_m, frame.intrinsics, frame.joints_px)
+    r = ExtractArm(frame.depth_m, frame.intrinsics, frame.joints_px, CLUTTERED)
     wrong = (r.forearm_mask & (frame.labels == LABEL_UPPERARM)).sum() + (
         r.upperarm_mask & (frame.labels == LABEL_FOREARM)).sum()
     assert wrong < 0.01 * (r.forearm_mask.sum() + r.upperarm_mask.sum())
@@ -141,7 +149,7 @@ def test_wrist_beside_a_hand():
 
 
 def test_one_short_line_does_not_notch_the_lines_after_it():
-    """Robust mode: the growth rule both ways keeps one short line from capping the ones after."""
+    """Cluttered mode: the growth rule both ways keeps one short line from capping the ones after."""
     dist = np.full((60, 2), 20.0)
     dist[25] = 3.0
     fwd = ex._Growth(dist, 1.0)

@@ -180,6 +180,7 @@ def test_no_false_hem_on_a_bare_volunteer_arm(tmp_path):
     frame = _Frame(tmp_path, "V2", 160)
     depth = DepthNoiseModel().Apply(frame.depth_m, np.random.default_rng(170))
     joints = MedialAxisKeypoints(frame.intrinsics).Detect(depth).Require()
-    r = ExtractArm(depth, frame.intrinsics, joints)
-    r0 = ExtractArm(depth, frame.intrinsics, joints, ArmExtractionConfig(hem_step_m=0.0))
+    r = ExtractArm(depth, frame.intrinsics, joints, ArmExtractionConfig(mode="cluttered"))
+    r0 = ExtractArm(depth, frame.intrinsics, joints,
+                    ArmExtractionConfig(mode="cluttered", hem_step_m=0.0))
     assert r.upperarm_mask.sum() == r0.upperarm_mask.sum()
