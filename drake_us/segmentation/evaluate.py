@@ -1,7 +1,7 @@
 """The paper's Table I: dice, precision and recall (mean +- SD) per unseen volunteer and network,
 plus the frame-to-frame jitter of the mask centroid and a PNG of frames with both contours.
 
-Each sweep is segmented in frame order at the frames' size and tracked as the scan tracks it
+Each sweep is segmented in frame order at the frames' size and tracked by the scan's rule
 (``segmenter.TrackSequence``: the OF-UNet's prior is the previous frame's tracked artery). Frames
 whose truth holds no artery are left out of the means (counted as ``empty_truth``). Beside the
 whole mask's scores, ``tracked_dice`` scores only the component the centering follows (4 mm gate):
@@ -29,8 +29,8 @@ TRACK_GATE_M = 0.004
 
 def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     """Per-frame scores of one frame folder: {"dice": [...], ..., "jitter_px", "jitter_m", "masks"},
-    the sweep tracked as the scan tracks it (segmenter.TrackSequence, the centering's 4 mm gate,
-    no plan)."""
+    the sweep tracked by the scan's rule (segmenter.TrackSequence: TrackFrame frame by frame, the
+    centering's 4 mm gate, no plan)."""
     folder = LoadFrameFolder(root, require_masks=True)
     if len(folder) == 0:
         raise DrakeUsError(f"the frame folder {root} holds no frames.")

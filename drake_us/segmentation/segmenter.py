@@ -159,8 +159,10 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
 
 
 def TrackSequence(segmenter: Segmenter, frames, rules: TrackRules | None = None):
-    """Yields :class:`TrackedFrame` for an iterable of frames in order, each feeding the next;
-    no plan (the largest blob starts a track). ``rules``: default :class:`TrackRules`' gate."""
+    """Yields :class:`TrackedFrame` for an iterable of frames in order, each feeding the next.
+    A recorded sweep has no plan: the largest blob starts the track, and a frame without the
+    artery keeps its last centroid (the scan instead drops it and restarts within the plan's
+    leash). ``rules``: default :class:`TrackRules`' gate."""
     rules = rules or TrackRules()
     state, uv = TrackState(), (math.nan, math.nan)
     for frame in frames:
