@@ -60,6 +60,14 @@ def _Timing(repeats: int) -> dict:
     return out
 
 
+def _JointErrors(detected, truth: dict, prefix: str) -> dict:
+    """``{prefix}_{joint}_error_px``: each detected joint's distance to the true one, px (NaN
+    when the detector failed)."""
+    return {f"{prefix}_{name}_error_px": (float("nan") if detected is None else
+                                          round(float(np.linalg.norm(detected[name] - truth[name])), 1))
+            for name in ("shoulder", "elbow", "wrist")}
+
+
 def _Station(tilt_deg: float = 0.0) -> dict:
     from drake_us.atlas.anatomy import SUBJECT_IDS
     from drake_us.perception.simulation import RenderVolunteer
@@ -81,10 +89,7 @@ def _Station(tilt_deg: float = 0.0) -> dict:
                         detected = MedialAxisKeypoints(frame.intrinsics).Detect(d).Require()
                     except DrakeUsError:
                         detected = None
-                    for name in ("shoulder", "elbow", "wrist"):
-                        row[f"detected_{noisy}_{name}_error_px"] = (float("nan") if detected is None
-                            else round(float(np.linalg.norm(detected[name]
-                                                            - frame.joints_px[name])), 1))
+                    row.update(_JointErrors(detected, frame.joints_px, f"detected_{noisy}"))
                     for joints_kind, joints in (("detected", detected), ("truejoints",
                                                                          frame.joints_px)):
                         for mode in EXTRACTION_MODES:
@@ -217,10 +222,7 @@ def _Clutter(scenes=None, tag: str = "clutter") -> dict:
                     pass
             row[f"{kind}_forearm"] = round(float(fo), 4)
             row[f"{kind}_upperarm_half"] = round(float(up), 4)
-        if detected is not None:
-            for name in ("shoulder", "elbow", "wrist"):
-                row[f"detected_{name}_error_px"] = round(float(np.linalg.norm(
-                    detected[name] - frame.joints_px[name])), 1)
+        row.update(_JointErrors(detected, frame.joints_px, "detected"))
         rows.append(row)
     keys = [k for k in rows[0] if k.endswith(("_forearm", "_upperarm_half"))]
     summary = {k: {"mean": round(float(np.mean([r[k] for r in rows])), 4),

@@ -156,11 +156,11 @@ def PrepareSourceAndPath(source: ArmCloud, path_S: np.ndarray,
     graph = BuildDeformationGraph(np.concatenate([pS, path]), config.nonrigid)
     # Copies, frozen: the memo shares them between calls, and they may be the caller's own
     # arrays (CheckPath and a zero voxel size pass their input through).
-    frozen = [np.array(a, float) for a in (pS, nS, path, pn)]
-    joints = {k: np.array(v, float) for k, v in jS.items()}
-    for a in (*frozen, *joints.values()):
+    pS, nS, path, pn = (np.array(a, float) for a in (pS, nS, path, pn))
+    jS = {k: np.array(v, float) for k, v in jS.items()}
+    for a in (pS, nS, path, pn, *jS.values()):
         a.flags.writeable = False
-    prepared = PreparedSource(*frozen[:2], joints, *frozen[2:], graph)
+    prepared = PreparedSource(pS, nS, jS, path, pn, graph)
     if len(_PREPARED) >= _PREPARED_MAX:
         _PREPARED.pop(next(iter(_PREPARED)))
     _PREPARED[key] = prepared
