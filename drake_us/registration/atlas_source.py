@@ -25,7 +25,6 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from drake_us.errors import DrakeUsError
 from drake_us.registration.clouds import SegmentLabels
@@ -39,6 +38,11 @@ SOURCE_KINDS = ("pipeline", "analytic")
 # Bumped when what the cached atlas holds changes (the cache folder's name carries it).
 _CACHE_VERSION = 1
 _ATLAS_VOXEL_M = 0.5e-3
+# Gaussian scale along the atlas's trajectory of its smoothing, m (LoadAtlasSource). On the V1
+# atlas against V1's exact skin trajectory: cross-track mean 0.34 / 0.50 mm (radial / brachial),
+# max 1.66 / 2.13 mm as written; 0.12 / 0.16 mm, max 0.51 / 1.00 mm smoothed; well under the
+# probe's 40 mm array.
+PATH_SMOOTH_M = 5.0e-3
 
 
 def ArmModelOf(subject_id: str, elbow_deg: float):
@@ -52,13 +56,17 @@ def ArmModelOf(subject_id: str, elbow_deg: float):
 
 def SkinTrajectory(model, *, skin=None, spacing_m: float = 1.0e-3) -> np.ndarray:
     """(K, 3) the paper's trajectory of an anatomy model, shoulder -> wrist, in A: the skin point
-    nearest each centreline point of the brachial then the radial artery."""
-    p, _ = skin if skin is not None else model.SampleSkin(spacing_m)
+    nearest each centreline point of the brachial then the radial artery. ``skin``: ``(points,
+    unit outward normals)`` of the model's skin (default: sampled every ``spacing_m``)."""
+    from drake_us.atlas.pipeline.trajectory import SkinFeet
+
+    p, n = skin if skin is not None else model.SampleSkin(spacing_m)
     brach = model.VesselCenterline("brachial_artery")[::-1, :3]  # shoulder -> elbow
     radial = model.VesselCenterline("radial_artery")[::-1, :3]  # elbow -> wrist
     c = np.concatenate([brach, radial[1:]])
-    _, j = cKDTree(p).query(c)
-    traj = p[j]
+    # The surface's nearest point, not the nearest sample's (up to 0.7 mm off the exact
+    # trajectory with 1 mm samples, 0.26 mm so).
+    traj, _ = SkinFeet(c, p, n)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(traj, axis=0), axis=1) > 1e-9])
     return traj[keep]
 
@@ -145,12 +153,14 @@ def PipelineAtlasDir(subject: str = ATLAS_SUBJECT) -> Path:
 
 
 def LoadAtlasSource(atlas_dir: "str | Path", *, spacing_m: float = 2.0e-3,
-                    start_fraction: float = 1.0 / 3.0):
+                    start_fraction: float = 1.0 / 3.0, path_smooth_m: float = PATH_SMOOTH_M):
     """``(ArmCloud, path (K, 3), full trajectory (M, 3))`` from an atlas folder (``drake-us
     atlas`` layout, frame of its landmarks, metres): the skin cloud reduced to ``spacing_m``
     voxels with its normals, the landmarks, and the paper's path from its ``trajectory.csv``
-    (brachial rows shoulder -> elbow, then radial rows elbow -> wrist)."""
+    (brachial rows shoulder -> elbow, then radial rows elbow -> wrist), smoothed over
+    ``path_smooth_m`` of arc length and put back on the skin (SmoothSkinPath; 0: as written)."""
     from drake_us.atlas.pipeline import LoadAtlas
+    from drake_us.atlas.pipeline.trajectory import SmoothSkinPath
     from drake_us.registration.clouds import VoxelDown
 
     atlas = LoadAtlas(atlas_dir)
@@ -165,10 +175,13 @@ def LoadAtlasSource(atlas_dir: "str | Path", *, spacing_m: float = 2.0e-3,
         a = joints[end] - joints[other]
         a /= np.linalg.norm(a)
         keep &= ~(((p - joints[end]) @ a > 0) & (n @ a > np.cos(np.deg2rad(45.0))))
-    p, n, _ = VoxelDown(p[keep], spacing_m, n[keep])
     vessel = atlas.trajectory_vessel
-    parts = [atlas.trajectory[vessel == v, :3][::-1] for v in ("brachial", "radial")
-             if np.any(vessel == v)]
+    # Smoothed on the full cloud, each vessel's rows apart (SmoothSkinPath: the nearest skin
+    # points of a reconstructed skin hop sideways).
+    parts = [SmoothSkinPath(atlas.trajectory[vessel == v, :3][::-1], atlas.skin_points,
+                            atlas.skin_normals, path_smooth_m)[0]
+             for v in ("brachial", "radial") if np.any(vessel == v)]
+    p, n, _ = VoxelDown(p[keep], spacing_m, n[keep])
     traj = np.concatenate(parts)
     keep = np.concatenate([[True], np.linalg.norm(np.diff(traj, axis=0), axis=1) > 1e-9])
     traj = traj[keep]

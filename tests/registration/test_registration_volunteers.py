@@ -39,3 +39,15 @@ def test_all_volunteers_meet_the_cross_track_acceptance(atlas, subject, angle):
     assert e.mean() <= 2.0e-3, f"mean {e.mean() * 1e3:.2f} mm"
     assert e.max() <= 5.0e-3, f"max {e.max() * 1e3:.2f} mm"
     assert pw.mean() <= 8.0e-3, f"pointwise mean {pw.mean() * 1e3:.2f} mm"
+
+
+def test_the_atlas_path_lies_on_its_own_volunteers_trajectory_without_sideways_hops(atlas):
+    """The pipeline atlas's path (its trajectory.csv smoothed, SmoothSkinPath) against the atlas
+    subject's exact trajectory: written as nearest skin points it hopped 3.5 mm sideways within
+    5 mm and lay up to 2.2 mm off, an error every registration carried onto the patient."""
+    from drake_us.registration.atlas_source import SkinTrajectory
+
+    _, path = atlas
+    m = ArmModelOf("V1", 180.0)
+    e = CrossTrack(path, SkinTrajectory(m, skin=m.SampleSkin(0.5e-3)))
+    assert e.mean() < 0.3e-3 and e.max() < 1.0e-3, (e.mean(), e.max())
