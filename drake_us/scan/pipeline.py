@@ -523,7 +523,13 @@ def _AddUltrasound(builder: DiagramBuilder, scenario, station, robot, config: Sc
     from drake_us.imaging.systems import FramePoseFromBodyPoses, SimulatedUltrasoundSource
     from drake_us.imaging.tissue import AnalyticTissue
 
-    simulator = BModeSimulator(AnalyticTissue(patient.arm), config.ultrasound)
+    # The simulator runs on the source's one worker thread beside the plant. Its intra-op thread
+    # count (numba's and OpenCV's, process-wide, set by the simulator: 2 by default) would undo
+    # the scan's one thread per worker and put a second kernel thread on the plant's core. The
+    # images do not depend on it (bit-identical).
+    ultrasound_config = dataclasses.replace(
+        config.ultrasound, simulator=dataclasses.replace(config.ultrasound.simulator, threads=1))
+    simulator = BModeSimulator(AnalyticTissue(patient.arm), ultrasound_config)
     plant = station.GetSubsystemByName("plant")
     probe_pose = builder.AddSystem(FramePoseFromBodyPoses(plant, plant.GetFrameByName(scenario.probe.tip_frame)))
     builder.Connect(station.GetOutputPort("body_poses"), probe_pose.get_input_port())
