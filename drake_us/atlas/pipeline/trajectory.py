@@ -69,8 +69,6 @@ def SmoothSkinPath(path: np.ndarray, p_AS: np.ndarray, n_AS: np.ndarray, sigma_m
         raise DrakeUsError("the skin path has no length to smooth along.")
     sigma = sigma_m / step
     q = gaussian_filter1d(path, sigma, axis=0, mode="nearest")
-    traj, _ = NearestSkinPoints(q, p_AS, n_AS)
-    n = traj[:, 3:]
-    feet = q - np.sum((q - traj[:, :3]) * n, axis=1)[:, None] * n
+    feet, n = SkinFeet(q, p_AS, n_AS)
     normals = gaussian_filter1d(n, sigma, axis=0, mode="nearest")
     return feet, normals / np.linalg.norm(normals, axis=1, keepdims=True)
