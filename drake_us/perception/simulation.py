@@ -44,12 +44,32 @@ def _EnsureObjNormals(folder: Path) -> None:
         o3d.io.write_triangle_mesh(str(obj), mesh, write_vertex_normals=True)
 
 
+# Drake's RenderEngineVtk (drake 1.51) draws the scene half a pixel up and to the left of the
+# pinhole model that CameraInfo documents (the centre of pixel (0, 0) at u = v = 0): a sphere
+# rendered at a known place back-projects 0.48 px off in u and in v, at every image size, field
+# of view and principal point tried (tests/perception/test_perception_render_alignment.py).
+# Left alone, the offset moved every simulated camera cloud about 1.4 mm sideways in B, and the
+# registered path with it (cross-track mean 2.3 mm instead of 0.9 mm on V4 at 160 deg).
+RENDERED_PRINCIPAL_POINT_OFFSET_PX = -0.5
+
+
+def RenderedIntrinsics(width: int, height: int, fx: float, fy: float, cx: float, cy: float
+                       ) -> CameraIntrinsics:
+    """The intrinsics that describe an image Drake's VTK renderer draws for a camera declared
+    with these values (pixels): the declared principal point moved by the renderer's offset
+    (RENDERED_PRINCIPAL_POINT_OFFSET_PX), in the convention of CameraIntrinsics and OpenCV
+    (pixel centres at whole coordinates). Real cameras keep their calibrated intrinsics."""
+    return CameraIntrinsics(width=int(width), height=int(height), fx=float(fx), fy=float(fy),
+                            cx=float(cx) + RENDERED_PRINCIPAL_POINT_OFFSET_PX,
+                            cy=float(cy) + RENDERED_PRINCIPAL_POINT_OFFSET_PX)
+
+
 def StationIntrinsics(scenario) -> CameraIntrinsics:
-    """The simulated camera's intrinsics from the scenario's CameraConfig."""
+    """The intrinsics of the images the simulated camera renders, from the scenario's
+    CameraConfig (RenderedIntrinsics)."""
     c = scenario.camera.config
-    return CameraIntrinsics(width=c.width, height=c.height, fx=c.focal_x(), fy=c.focal_y(),
-                            cx=float(c.principal_point()[0]),
-                            cy=float(c.principal_point()[1]))
+    cx, cy = c.principal_point()
+    return RenderedIntrinsics(c.width, c.height, c.focal_x(), c.focal_y(), cx, cy)
 
 
 def TiltCamera(X_BC, tilt_deg: float, axis_B=(0.0, 1.0, 0.0)):

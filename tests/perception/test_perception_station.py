@@ -92,11 +92,24 @@ def test_station_diagram_camera_source_keypoints_perception(station_diagram):
     d = station_diagram
     arm, X_WA, perc = d["arm"], d["X_WA"], d["perc"]
     target = perc.GetOutputPort("target").Eval(perc.GetMyContextFromRoot(d["ctx"]))
-    p_AS, _ = arm.SampleSkin(2e-3)
-    tree = cKDTree(np.asarray([X_WA @ p for p in p_AS]))
-    for seg in (target.forearm, target.upperarm):
-        dist, _ = tree.query(seg.p_B)
+    p_AS, n_AS = arm.SampleSkin(1e-3)
+    R_WA = X_WA.rotation().matrix()
+    p_BS, n_BS = p_AS @ R_WA.T + X_WA.translation(), n_AS @ R_WA.T
+    tree = cKDTree(p_BS)
+    J = {n: X_WA @ p for n, p in arm.landmarks_A.items()}
+    for seg, (j0, j1) in ((target.forearm, ("elbow", "wrist")),
+                          (target.upperarm, ("shoulder", "elbow"))):
+        dist, i = tree.query(seg.p_B)
         assert len(seg.p_B) > 300 and np.median(dist) < 0.003
+        # No shift of the cloud across the segment against the skin: the shift t whose n . t
+        # best explains each point's signed distance along the skin normal n (a half-pixel
+        # offset of the renderer moved it 1.4 mm). The depth noise averages out over the
+        # points; along the axis a cylinder's normals say little, so that part is left out.
+        signed = np.sum((seg.p_B - p_BS[i]) * n_BS[i], axis=1)
+        A = np.column_stack([n_BS[i], np.ones(len(i))])
+        t = np.linalg.lstsq(A, signed, rcond=None)[0][:3]
+        axis = (J[j1] - J[j0]) / np.linalg.norm(J[j1] - J[j0])
+        assert np.linalg.norm(t - (t @ axis) * axis) < 3e-4, t
     for n, p in arm.landmarks_A.items():
         assert np.linalg.norm(target.joints_B[n] - X_WA @ p) < 0.03
 
