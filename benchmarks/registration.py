@@ -27,6 +27,13 @@ Two kinds of target (``--target``):
   half of the model's skin (normal z > 0, no occlusion or perspective), 20 000 points, 1 mm noise,
   joints off by 1 cm, in the arm frame; truth = ``SkinTrajectory``.
 
+``floor_*``: the anatomy's floor, the cross-track error of the kept path carried onto the
+volunteer's skin through the anatomy model's own coordinates (``evaluation.MaterialTransfer``:
+same segment fraction, same angle round the limb), which is what a perfect skin registration
+gives. It is not zero where the volunteer's arteries lie elsewhere under the skin than the
+atlas subject's (V3, V5 and V6: up to about 4 mm at V5's lower bifurcation); only the image
+feedback removes that part.
+
 Beside cross-track, the pointwise (along-track) error (``pointwise_*``): each transferred point's
 distance to the true trajectory's point at the same fraction of the same segment
 (``evaluation.PointwiseTruth``), over the rows the registration kept (``clipped``: path points
@@ -59,8 +66,8 @@ from scipy.spatial import cKDTree
 from drake_us.registration.alignment import AlignSegments, ApplyAlignment, _RigidIcp
 from drake_us.registration.config import RegistrationConfig
 from drake_us.registration.atlas_source import ArmModelOf, ATLAS_SUBJECT
-from drake_us.registration.evaluation import (AtlasSource, CrossTrack, MakeCase, Pointwise,
-                                             PointwiseTruth)
+from drake_us.registration.evaluation import (AtlasSource, CrossTrack, MakeCase, MaterialTransfer,
+                                             Pointwise, PointwiseTruth)
 from drake_us.registration.probe_poses import SnapToSurface
 from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
 from drake_us.scan.volunteer import PipelineTrajectory, RegisterVolunteer
@@ -128,7 +135,7 @@ def main() -> None:
     src_model = ArmModelOf(ATLAS_SUBJECT, 180.0)
     rows = []
     print(f"{'case':>9} | {'ours mean/max mm':>16} {'s':>5} | {'pointwise':>11} | {'init':>11} | "
-          f"{'rigid':>11} | {'cpd':>11} {'s':>5} | nodes conv")
+          f"{'rigid':>11} | {'cpd':>11} {'s':>5} | {'floor':>11} | nodes conv")
     work = Path(tempfile.mkdtemp(prefix="drake_us_registration_"))
     for s in args.subjects.split(","):
         for a in (float(x) for x in args.angles.split(",")):
@@ -167,12 +174,17 @@ def main() -> None:
             own = own @ X_BA[:3, :3].T + X_BA[:3, 3]
             e_pw = Pointwise(r.path_T, own) * 1e3
             e_pw_init = Pointwise(r.initial_path_T, own) * 1e3
+            # The anatomy's floor: the kept path put on the target's skin by the anatomy's own
+            # coordinates (a perfect skin registration), against the same truth.
+            floor = MaterialTransfer(path[r.kept], src_model, ArmModelOf(s, a))
+            e_floor = CrossTrack(floor @ X_BA[:3, :3].T + X_BA[:3, 3], truth) * 1e3
             e_init = CrossTrack(r.initial_path_T, truth) * 1e3
             e_rigid = CrossTrack(RigidOnly(source, target, path, config), truth) * 1e3
             row.update(target_points=len(target.points),
                        ours_mean_mm=e.mean(), ours_max_mm=e.max(), ours_s=t_ours,
                        pointwise_mean_mm=e_pw.mean(), pointwise_max_mm=e_pw.max(),
                        pointwise_init_mean_mm=e_pw_init.mean(),
+                       floor_mean_mm=e_floor.mean(), floor_max_mm=e_floor.max(),
                        clipped=int(r.clipped_wrist + r.clipped_shoulder),
                        init_mean_mm=e_init.mean(), init_max_mm=e_init.max(),
                        rigid_mean_mm=e_rigid.mean(), rigid_max_mm=e_rigid.max(),
@@ -190,6 +202,7 @@ def main() -> None:
                   f"{e_pw.mean():5.2f}/{e_pw.max():5.2f} | "
                   f"{e_init.mean():5.2f}/{e_init.max():5.2f} | "
                   f"{e_rigid.mean():5.2f}/{e_rigid.max():5.2f} | {cpd} | "
+                  f"{e_floor.mean():5.2f}/{e_floor.max():5.2f} | "
                   f"{row['nodes']:5d} {row['converged']}", flush=True)
     ok = [r["converged"] and r["ours_mean_mm"] <= 2.0 and r["ours_max_mm"] <= 5.0
           and r["pointwise_mean_mm"] <= 8.0 for r in rows]
@@ -198,6 +211,7 @@ def main() -> None:
         cases_passing=int(sum(ok)), cases_converged=int(sum(r["converged"] for r in rows)),
         worst_mean_mm=max(r["ours_mean_mm"] for r in rows),
         worst_max_mm=max(r["ours_max_mm"] for r in rows),
+        worst_floor_max_mm=max(r["floor_max_mm"] for r in rows),
         mean_cross_track_mm=float(np.mean([r["ours_mean_mm"] for r in rows])),
         pointwise_mean_mm=float(np.mean([r["pointwise_mean_mm"] for r in rows])),
         worst_pointwise_mean_mm=max(r["pointwise_mean_mm"] for r in rows),

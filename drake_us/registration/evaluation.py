@@ -70,13 +70,33 @@ def PointwiseTruth(path_S: np.ndarray, source_model, truth_A: np.ndarray, target
     return out
 
 
+def MaterialTransfer(path_S: np.ndarray, source_model, target_model) -> np.ndarray:
+    """(K, 3) in the target's frame A: each source path point (frame A of ``source_model``) put
+    at the same place of the target's skin in the anatomy's own coordinates: the same segment
+    fraction (SegmentFraction) and the same parametric angle on the cross-section's ellipse.
+
+    This is what a perfect registration of the skin would do, so its cross-track error against
+    the target's own trajectory is the part no skin registration can remove: the target's
+    arteries lie elsewhere under its skin than the atlas subject's (their angle, the
+    bifurcation's level). Only the image feedback corrects it."""
+    p = np.asarray(path_S, float)
+    sigma, u = source_model.TubeFromXY(p[:, 0], p[:, 1])
+    a, b = source_model.CrossSection(sigma)
+    theta = np.arctan2(u / a, (p[:, 2] - b) / b)
+    f = SegmentFraction(source_model, p)
+    m = target_model
+    sigma_t = np.where(f <= 1.0, f * m.l_u, m.l_u + (f - 1.0) * m.l_f)
+    a_t, b_t = m.CrossSection(sigma_t)
+    return m.FromTube(sigma_t, a_t * np.sin(theta), b_t * np.cos(theta))
+
+
 def Pointwise(points: np.ndarray, truth_points: np.ndarray) -> np.ndarray:
     """(K,) distance of each transferred point to its own true point (PointwiseTruth), m."""
     return np.linalg.norm(np.asarray(points, float) - np.asarray(truth_points, float), axis=1)
 
 
-__all__ = ["AtlasSource", "Case", "CrossTrack", "ExtendedPolyline", "MakeCase", "Pointwise",
-           "PointwiseTruth", "SegmentFraction"]
+__all__ = ["AtlasSource", "Case", "CrossTrack", "ExtendedPolyline", "MakeCase", "MaterialTransfer",
+           "Pointwise", "PointwiseTruth", "SegmentFraction"]
 
 
 @dc.dataclass

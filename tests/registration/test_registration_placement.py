@@ -6,7 +6,8 @@ import pytest
 from drake_us.registration.alignment import PlaceJointsFromSurface
 from drake_us.registration.atlas_source import ArmModelOf, AtlasSource, SkinTrajectory
 from drake_us.registration.config import RegistrationConfig
-from drake_us.registration.evaluation import MakeCase, Pointwise, PointwiseTruth, SegmentFraction
+from drake_us.registration.evaluation import (CrossTrack, MakeCase, MaterialTransfer, Pointwise,
+                                             PointwiseTruth, SegmentFraction)
 from drake_us.registration.register import ArmCloud, PrepareSource, PrepareTarget, RegisterArm
 
 
@@ -30,6 +31,21 @@ def test_pointwise_sees_a_slide_along_the_arm_that_cross_track_does_not(analytic
     own = PointwiseTruth(path, m, traj, m)
     slid = path + np.array([0.01, 0.0, 0.0])  # 1 cm along the straight arm's axis (+x)
     assert np.allclose(Pointwise(slid, own).mean(), 0.01, atol=1.5e-3)
+
+
+def test_material_transfer_keeps_a_subjects_own_trajectory_and_shows_anatomys_floor(analytic):
+    """The atlas subject's trajectory carried through the anatomy's coordinates lands on its own
+    trajectory at any elbow angle; on V6 (brachial artery 5 deg further round the arm) it
+    cannot: that gap is the floor no skin registration removes."""
+    _, path, _ = analytic
+    src = ArmModelOf("V1", 180.0)
+    assert np.abs(MaterialTransfer(path, src, src) - path).max() < 0.1e-3  # onto the exact skin
+    e = CrossTrack(MaterialTransfer(path, src, ArmModelOf("V1", 140.0)),
+                   SkinTrajectory(ArmModelOf("V1", 140.0)))
+    assert e.mean() < 0.1e-3 and e.max() < 0.5e-3
+    e = CrossTrack(MaterialTransfer(path, src, ArmModelOf("V6", 140.0)),
+                   SkinTrajectory(ArmModelOf("V6", 140.0)))
+    assert e.mean() > 0.5e-3 and e.max() > 2.0e-3
 
 
 @pytest.mark.parametrize("angle", [120.0, 150.0])
