@@ -36,6 +36,7 @@ SUMMARY_COLUMNS = (
     ("cross_track_mean_mm", "cross-track mean (mm)", "{:.2f}"),
     ("cross_track_max_mm", "cross-track max (mm)", "{:.2f}"),
     ("along_track_mean_mm", "pointwise mean (mm)", "{:.2f}"),
+    ("artery_offset_mean_mm", "artery offset mean (mm)", "{:.2f}"),
     ("force_rms_N", "force RMS (N)", "{:.3f}"),
     ("force_max_err_N", "force max err (N)", "{:.3f}"),
     ("visible_fraction", "visible", "{:.3f}"),

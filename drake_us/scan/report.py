@@ -30,6 +30,7 @@ REPORT_FIELDS = (
     ("cross_track_mean_mm", "cross-track error, mean", "mm", "{:.2f}"),
     ("cross_track_max_mm", "cross-track error, max", "mm", "{:.2f}"),
     ("along_track_mean_mm", "along-track error, mean", "mm", "{:.2f}"),
+    ("artery_offset_mean_mm", "artery off the image centre, mean", "mm", "{:.2f}"),
     ("force_rms_N", "force error, RMS", "N", "{:.3f}"),
     ("force_max_err_N", "force error, max", "N", "{:.3f}"),
     ("visible_fraction", "frames with the artery found", "", "{:.3f}"),

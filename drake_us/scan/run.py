@@ -351,6 +351,7 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     if metrics is not None:
         figures["true_force_rms_N"] = metrics.true_force_rms_N
         figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
+    figures.update(_ArteryOffset(out, logs))
     if reconstruct:
         figures.update(_Reconstruction(config, patient, logs, out))
     return figures
@@ -451,6 +452,40 @@ def _VisibleFraction(out: Path, logs) -> dict:
                       for i in np.flatnonzero(scan)])
     figures["visible_fraction"] = float(found.mean())
     return figures
+
+
+def ArteryOffsetFigures(folder, truth_dir: Path, select: np.ndarray) -> dict:
+    """How far a scan kept the artery from under the probe: the lateral offset of the true
+    artery's centroid (``truth_dir``: masks named like the frames, the simulator's own) from
+    the image centre, over the ``select``-ed frames that show it, mm (mean, 95th percentile,
+    max). Beside the registration's cross-track error it says what the image feedback made of
+    the planned path. {} when no selected frame shows the artery."""
+    import cv2
+
+    sx = folder.geometry.pixel_spacing_m[0]
+    centre_px = 0.5 * (folder.geometry.width_px - 1)  # pixel u's centre lies at (u + 0.5) sx
+    offsets = []
+    for i in np.flatnonzero(select):
+        mask = cv2.imread(str(Path(truth_dir) / folder.frame_paths[i].name), cv2.IMREAD_GRAYSCALE)
+        if mask is None or not (mask > 127).any():
+            continue
+        m = cv2.moments((mask > 127).astype(np.uint8), binaryImage=True)
+        offsets.append(abs(m["m10"] / m["m00"] - centre_px) * sx)
+    if not offsets:
+        return {}
+    offsets = np.asarray(offsets) * 1e3
+    return {"artery_offset_mean_mm": float(offsets.mean()),
+            "artery_offset_p95_mm": float(np.percentile(offsets, 95)),
+            "artery_offset_max_mm": float(offsets.max())}
+
+
+def _ArteryOffset(out: Path, logs) -> dict:
+    """ArteryOffsetFigures over the recorded scan frames (simulation: masks_truth/)."""
+    folder, scan = _ScanFolder(out, logs)
+    truth_dir = out / "ultrasound" / "masks_truth"
+    if folder is None or not scan.any() or not truth_dir.is_dir():
+        return {}
+    return ArteryOffsetFigures(folder, truth_dir, scan)
 
 
 def _Reconstruction(config, patient, logs, out: Path) -> dict:
