@@ -41,7 +41,8 @@ from drake_us.control.force_sensor import IiwaJointTorqueSensor  # noqa: E402
 from drake_us.control.safety import SafetyConfig  # noqa: E402
 from drake_us.paths import DEFAULT_SCENARIO_FILE  # noqa: E402
 from drake_us.planning.command import Phase  # noqa: E402
-from drake_us.planning.path import PlaceholderArmTopPath, PosesFromArray  # noqa: E402
+from drake_us.planning.path import LimitBeamTilt, PlaceholderArmTopPath, PosesFromArray  # noqa: E402
+from drake_us.scan.config import ScanPipelineConfig  # noqa: E402
 from drake_us.planning.scan_plan import PlanScan, ScanConfig  # noqa: E402
 from drake_us.scenario import LoadScenario  # noqa: E402
 
@@ -133,7 +134,10 @@ def main(argv=None) -> int:
             return 1
         scenario.patient.model = str(case.patient_sdf)
         safety = WidenWorkspaceToPath(safety, case.path_B)
-        poses = PosesFromArray(case.poses_B)
+        # As the scan pipeline's planner: beams that lean too far are turned back toward the
+        # vertical within their image plane (the iiwa cannot reach a hover pose over the flank).
+        poses, _ = LimitBeamTilt(PosesFromArray(case.poses_B),
+                                 np.radians(ScanPipelineConfig().max_beam_tilt_deg))
         length = float(np.sum(np.linalg.norm(np.diff(case.path_B, axis=0), axis=1)))
         figures.update(volunteer=args.id, elbow_deg=args.elbow_deg,
                        path_length_mm=round(length * 1e3, 1))

@@ -57,7 +57,8 @@ def Run(args) -> dict:
     from drake_us.scan.simulate import MeasureScan, SimulateScan, WriteForceLog
     from drake_us.control.safety import SafetyConfig
     from drake_us.paths import DEFAULT_SCENARIO_FILE
-    from drake_us.planning.path import PosesFromArray
+    from drake_us.planning.path import LimitBeamTilt, PosesFromArray
+    from drake_us.scan.config import ScanPipelineConfig
     from drake_us.planning.scan_plan import PlanScan, ScanConfig
     from drake_us.registration.evaluation import CrossTrack, Pointwise
     from drake_us.scan.diagram import MakeScanDiagram
@@ -102,7 +103,10 @@ def Run(args) -> dict:
     # The scan goes where the registration says the arm is: the workspace box grows to hold the
     # registered path (plus a margin for the hover and lift-off poses above it), and no further.
     safety = WidenWorkspaceToPath(SafetyConfig(), case.path_B)
-    poses = PosesFromArray(case.poses_B)
+    # As the scan pipeline's planner: beams that lean too far are turned back toward the
+    # vertical within their image plane (the iiwa cannot reach a hover pose over the flank).
+    poses, _ = LimitBeamTilt(PosesFromArray(case.poses_B),
+                             np.radians(ScanPipelineConfig().max_beam_tilt_deg))
     plan = PlanScan(scenario, poses, ScanConfig(), force_limit_N=safety.force_limit_N)
     meshcat = None
     if args.meshcat:
