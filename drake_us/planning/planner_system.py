@@ -140,7 +140,8 @@ class ScanPlanner(LeafSystem):
         except UnreachablePoseError as e:
             new.status, new.message = PlanStatus.FAILED, str(e)
             suggestion = SuggestPatientShift(self._Ik(), poses, scenario=self._scenario,
-                                             failing_p_W=e.p_W)
+                                             failing_p_W=e.p_W,
+                                             plans=lambda shift: self._PlansShifted(poses, shift))
             if suggestion is not None:
                 new.suggested_shift_W = suggestion.shift_W
                 new.message += f"; {suggestion.Text()}"
@@ -154,6 +155,23 @@ class ScanPlanner(LeafSystem):
                          context.get_time(), e)
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
+
+    def _PlansShifted(self, poses, shift_W) -> bool:
+        """Whether ``poses`` moved by ``shift_W`` (m, W) plan, every pose, in the scenario with
+        the patient moved alike (the table's and the patient's clearances)."""
+        from pydrake.math import RigidTransform
+
+        from drake_us.planning.ik import PathIk
+        from drake_us.planning.reach import ShiftedScenario
+
+        scenario = ShiftedScenario(self._scenario, shift_W)
+        moved = [RigidTransform(X.rotation(), X.translation() + np.asarray(shift_W)) for X in poses]
+        try:
+            PlanScan(scenario, moved, self._config, force_limit_N=self._force_limit_N,
+                     ik=PathIk(scenario, self._config.ik))
+        except DrakeUsError:
+            return False
+        return True
 
     def _Ik(self):
         # Built on first use (it parses the station's models), then shared by the plan and

@@ -57,7 +57,8 @@ def ShiftedScenario(scenario, shift_W):
 
 def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
                         step_m: float = 0.02, max_shift_m: float = 0.30,
-                        samples: int = 24) -> ShiftSuggestion | None:
+                        samples: int = 24, plans=None,
+                        margin_steps: int = 1) -> ShiftSuggestion | None:
     """The smallest horizontal shift (a multiple of ``step_m`` up to ``max_shift_m``) of the
     patient's arm, away from the robot base along the horizontal direction from the base to
     the pose that failed (the one nearest ``failing_p_W``, m; default the pose nearest the
@@ -66,7 +67,16 @@ def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
     PathIk. Each shift is tried on the robot's kinematics first; with ``scenario`` (the
     planner's) the first that passes is checked again with the robot's clearances from the
     table and from the patient moved by the same shift (a PathIk of ``ShiftedScenario``), and
-    the search goes on if it fails. None when no shift up to ``max_shift_m`` does."""
+    the search goes on if it fails.
+
+    ``plans`` (optional, ``plans(shift_W) -> bool``): the last word on a shift that passed,
+    whether the whole moved path plans, every pose with the planner's joint margins (the samples
+    let 2 cm through for V1 at 100 deg, where the moved path still failed at an unsampled pose).
+    With it the suggestion is ``margin_steps`` steps more than the least shift that plans: the
+    arm is seen and registered again where it was moved, and the new path's poses at the edge
+    of the reach differ from the moved old ones by their noise (V1 at 100 deg: the least is
+    6 cm, the re-registered path at 6 cm fails at the pose next to the edge, at 8 cm it plans).
+    None when no shift up to ``max_shift_m`` does."""
     from drake_us.planning.ik import PathIk
 
     p = np.array([X.translation() for X in poses])
@@ -86,7 +96,11 @@ def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
         moved = [RigidTransform(poses[i].rotation(), poses[i].translation() + shift) for i in picks]
         if not _Reachable(ik, moved, with_collision=False):
             continue
-        if scenario is None or _Reachable(PathIk(ShiftedScenario(scenario, shift), ik.config), moved,
-                                          with_collision=True):
+        if scenario is not None and not _Reachable(PathIk(ShiftedScenario(scenario, shift), ik.config),
+                                                   moved, with_collision=True):
+            continue
+        if plans is None:
             return ShiftSuggestion(shift_W=shift)
+        if plans(shift):
+            return ShiftSuggestion(shift_W=(k + max(0, int(margin_steps))) * step_m * away)
     return None
