@@ -351,9 +351,12 @@ def _Figures(config, scenario, patient, pipe, context, out: Path, wall_s: float,
     if metrics is not None:
         figures["true_force_rms_N"] = metrics.true_force_rms_N
         figures["tangential_rms_mm"] = metrics.tangential_rms_m * 1e3
-    figures.update(_ArteryOffset(out, logs))
-    if reconstruct:
-        figures.update(_Reconstruction(config, patient, logs, out))
+    # The recorded folder, read once for the figures from the simulator's truth.
+    folder, scan = _ScanFolder(out, logs)
+    if folder is not None and scan.any():
+        figures.update(_ArteryOffset(out, folder, scan))
+        if reconstruct:
+            figures.update(_Reconstruction(config, patient, folder, scan, out))
     return figures
 
 
@@ -479,24 +482,21 @@ def ArteryOffsetFigures(folder, truth_dir: Path, select: np.ndarray) -> dict:
             "artery_offset_max_mm": float(offsets.max())}
 
 
-def _ArteryOffset(out: Path, logs) -> dict:
-    """ArteryOffsetFigures over the recorded scan frames (simulation: masks_truth/)."""
-    folder, scan = _ScanFolder(out, logs)
+def _ArteryOffset(out: Path, folder, scan: np.ndarray) -> dict:
+    """ArteryOffsetFigures over the recorded ``scan`` frames (simulation: masks_truth/)."""
     truth_dir = out / "ultrasound" / "masks_truth"
-    if folder is None or not scan.any() or not truth_dir.is_dir():
+    if not truth_dir.is_dir():
         return {}
     return ArteryOffsetFigures(folder, truth_dir, scan)
 
 
-def _Reconstruction(config, patient, logs, out: Path) -> dict:
-    """The reconstruction over the measured stretch against the volunteer's "MRI"."""
+def _Reconstruction(config, patient, folder, scan: np.ndarray, out: Path) -> dict:
+    """The reconstruction over the measured stretch of the recorded ``folder``'s ``scan``
+    frames against the volunteer's "MRI"."""
     from drake_us.reconstruction.config import ReconstructionConfig
     from drake_us.reconstruction.reconstruct import RunReconstruction
 
     figures = {}
-    folder, scan = _ScanFolder(out, logs)
-    if folder is None or not scan.any():
-        return figures
     us = out / "ultrasound"
     select = scan & _MeasuredStretch(folder, patient)
     figures["measured_frames"] = int(select.sum())
