@@ -170,13 +170,14 @@ def main() -> None:
             e = CrossTrack(r.path_T, truth) * 1e3
             # Pointwise truth in the target's model frame A, then carried into the target frame.
             truth_A = (truth - X_BA[:3, 3]) @ X_BA[:3, :3]
-            own = PointwiseTruth(path[r.kept], src_model, truth_A, ArmModelOf(s, a))
+            target_model = ArmModelOf(s, a)
+            own = PointwiseTruth(path[r.kept], src_model, truth_A, target_model)
             own = own @ X_BA[:3, :3].T + X_BA[:3, 3]
             e_pw = Pointwise(r.path_T, own) * 1e3
             e_pw_init = Pointwise(r.initial_path_T, own) * 1e3
             # The anatomy's floor: the kept path put on the target's skin by the anatomy's own
             # coordinates (a perfect skin registration), against the same truth.
-            floor = MaterialTransfer(path[r.kept], src_model, ArmModelOf(s, a))
+            floor = MaterialTransfer(path[r.kept], src_model, target_model)
             e_floor = CrossTrack(floor @ X_BA[:3, :3].T + X_BA[:3, 3], truth) * 1e3
             e_init = CrossTrack(r.initial_path_T, truth) * 1e3
             e_rigid = CrossTrack(RigidOnly(source, target, path, config), truth) * 1e3

@@ -141,7 +141,7 @@ class ScanPlanner(LeafSystem):
             new.status, new.message = PlanStatus.FAILED, str(e)
             suggestion = SuggestPatientShift(self._Ik(), poses, scenario=self._scenario,
                                              failing_p_W=e.p_W,
-                                             plans=lambda shift: self._PlansShifted(poses, shift))
+                                             plans=lambda shift, ik: self._PlansShifted(poses, shift, ik))
             if suggestion is not None:
                 new.suggested_shift_W = suggestion.shift_W
                 new.message += f"; {suggestion.Text()}"
@@ -156,9 +156,10 @@ class ScanPlanner(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(new)
         return EventStatus.Succeeded()
 
-    def _PlansShifted(self, poses, shift_W) -> bool:
+    def _PlansShifted(self, poses, shift_W, ik=None) -> bool:
         """Whether ``poses`` moved by ``shift_W`` (m, W) plan, every pose, in the scenario with
-        the patient moved alike (the table's and the patient's clearances)."""
+        the patient moved alike (the table's and the patient's clearances); ``ik``: that
+        scenario's PathIk when one is built already."""
         from pydrake.math import RigidTransform
 
         from drake_us.planning.ik import PathIk
@@ -168,7 +169,7 @@ class ScanPlanner(LeafSystem):
         moved = [RigidTransform(X.rotation(), X.translation() + np.asarray(shift_W)) for X in poses]
         try:
             PlanScan(scenario, moved, self._config, force_limit_N=self._force_limit_N,
-                     ik=PathIk(scenario, self._config.ik))
+                     ik=ik or PathIk(scenario, self._config.ik))
         except DrakeUsError:
             return False
         return True

@@ -69,7 +69,9 @@ def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
     table and from the patient moved by the same shift (a PathIk of ``ShiftedScenario``), and
     the search goes on if it fails.
 
-    ``plans`` (optional, ``plans(shift_W) -> bool``): the last word on a shift that passed,
+    ``plans`` (optional, ``plans(shift_W, shifted_ik) -> bool``, ``shifted_ik`` the PathIk of
+    the moved scenario built for the clearance check, None without ``scenario``): the last word
+    on a shift that passed,
     whether the whole moved path plans, every pose with the planner's joint margins (the samples
     let 2 cm through for V1 at 100 deg, where the moved path still failed at an unsampled pose).
     With it the suggestion is ``margin_steps`` steps more than the least shift that plans: the
@@ -96,11 +98,13 @@ def SuggestPatientShift(ik, poses, *, scenario=None, failing_p_W=None,
         moved = [RigidTransform(poses[i].rotation(), poses[i].translation() + shift) for i in picks]
         if not _Reachable(ik, moved, with_collision=False):
             continue
-        if scenario is not None and not _Reachable(PathIk(ShiftedScenario(scenario, shift), ik.config),
-                                                   moved, with_collision=True):
-            continue
+        shifted_ik = None
+        if scenario is not None:
+            shifted_ik = PathIk(ShiftedScenario(scenario, shift), ik.config)
+            if not _Reachable(shifted_ik, moved, with_collision=True):
+                continue
         if plans is None:
             return ShiftSuggestion(shift_W=shift)
-        if plans(shift):
+        if plans(shift, shifted_ik):
             return ShiftSuggestion(shift_W=(k + max(0, int(margin_steps))) * step_m * away)
     return None
