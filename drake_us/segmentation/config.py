@@ -89,6 +89,13 @@ class TrainConfig:
     gain_range: list[float] = dc.field(default_factory=lambda: [0.6, 1.4])
     # Range of the gamma exponent (changes the apparent dynamic range).
     gamma_range: list[float] = dc.field(default_factory=lambda: [0.6, 1.6])
+    # B-mode grey is log-compressed (0 = the dynamic range below white, 255 = white), so another
+    # scanner's dynamic range and dB gain are an affine map of it: the display re-compressed to
+    # ratio r times the dynamic range (grey g -> 1 - (1 - g) / r, r < 1 darkens and stretches) ...
+    dynamic_range_ratio_range: list[float] = dc.field(default_factory=lambda: [0.75, 1.33])
+    # ... and a gain offset in fractions of the full grey scale (-0.15: -9 dB on 60 dB). The
+    # multiplicative gain and the gamma above change contrast about black (a display's contrast and gamma).
+    gain_offset_range: list[float] = dc.field(default_factory=lambda: [-0.15, 0.1])
     # Largest Gaussian blur sigma, px at the network input.
     max_blur_px: float = 1.2
     # Largest standard deviation of additive Gaussian noise, grey levels of 255.

@@ -141,6 +141,8 @@ def AugmentParams(rng: np.random.Generator, config: TrainConfig) -> dict:
         "blur": rng.uniform(0.3, config.max_blur_px) if rng.random() < p else 0.0,
         "noise": rng.uniform(0, config.max_noise) if rng.random() < p else 0.0,
         "depth": rng.uniform(*config.depth_range) if rng.random() < p else 1.0,
+        "dynamic_range_ratio": rng.uniform(*config.dynamic_range_ratio_range) if rng.random() < p else 1.0,
+        "gain_offset": rng.uniform(*config.gain_offset_range) if rng.random() < p else 0.0,
         "seed": int(rng.integers(1 << 31)),
     }
 
@@ -155,6 +157,10 @@ def Augment(image: np.ndarray, params: dict, *, is_mask: bool = False) -> np.nda
     if is_mask:
         return image
     x = image.astype(np.float32) / 255.0
+    r, offset = params.get("dynamic_range_ratio", 1.0), params.get("gain_offset", 0.0)
+    if r != 1.0 or offset != 0.0:
+        # Another dynamic range and dB gain: affine in the log-compressed grey, clipped to black.
+        x = np.clip(1.0 - (1.0 - x) / r + offset, 0.0, 1.0)
     if params["gamma"] != 1.0:
         x = x ** params["gamma"]
     x *= params["gain"]

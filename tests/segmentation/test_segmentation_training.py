@@ -96,3 +96,33 @@ def test_segmentation_config_yaml(tmp_path):
     p.write_text("network:\n  input_size_px: 100\n")
     with pytest.raises(DrakeUsError):
         LoadSegmentationConfig(p)
+
+
+def test_segmentation_dynamic_range_augmentation_is_the_scanner_setting():
+    """The dynamic-range and gain augmentation of a frame equals the frame the simulator makes
+    with that scanner setting (B-mode grey is log-compressed, so both are affine in it)."""
+    from drake_us.atlas.anatomy.model import ArmModel
+    from drake_us.imaging.bmode import BModeSimulator
+    from drake_us.imaging.config import UltrasoundConfig
+    from drake_us.imaging.tissue import AnalyticTissue
+    from drake_us.segmentation.dataset import ArteryRange, SkinPose
+
+    arm = ArmModel("V2", 150.0)
+    lo, hi = ArteryRange(arm)
+    X_AP = SkinPose(arm, 0.5 * (lo + hi), 0.0)
+    frames = {}
+    for dr, gain in ((60.0, 0.0), (45.0, -6.0)):
+        c = UltrasoundConfig()
+        c.image.dynamic_range_dB, c.tissue.gain_dB = dr, gain
+        frames[dr] = BModeSimulator(AnalyticTissue(arm), c).Simulate(X_AP, force_N=5.0, noise_seed=3).image
+    params = {"depth": 1.0, "gamma": 1.0, "gain": 1.0, "blur": 0.0, "noise": 0.0, "seed": 0,
+              "dynamic_range_ratio": 45.0 / 60.0, "gain_offset": -6.0 / 45.0}
+    out = Augment(frames[60.0], params).astype(int)
+    want = frames[45.0].astype(int)
+    # Where neither frame is clipped (black below the range, white above), within round-off.
+    inside = (frames[60.0] > 0) & (want > 0) & (want < 255)
+    assert inside.mean() > 0.3
+    assert np.abs(out - want)[inside].max() <= 2
+    assert np.abs(out - want)[inside].mean() < 0.7
+    # Pixels black after the narrower range and the lower gain are black in the augmentation too.
+    assert np.all(out[want == 0] <= 2)
