@@ -159,7 +159,13 @@ class ArterySegmenter(LeafSystem):
                           fallback=self._fallback)
 
     def _Finish(self, new: SegmenterState, tracked: TrackedFrame) -> None:
-        new.mask, new.track = tracked.mask, tracked.state
+        # The mask out is the tracked artery alone (empty when it was not found), the component
+        # whose centroid is the output: the recorder writes it and the reconstruction builds the
+        # vessel from it. At the bifurcation a network that finds arteries well also marks the
+        # sister branch beside the target (V1 at 120 deg: 334 of 2152 frames), and the whole
+        # mask took the reconstructed centreline onto it.
+        new.track = tracked.state
+        new.mask = tracked.artery if tracked.artery is not None else np.zeros(tracked.mask.shape, bool)
         if tracked.centroid_uv is not None:
             new.centroid, new.visible, new.message = tracked.centroid_uv, True, ""
         else:
