@@ -158,16 +158,25 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     return TrackedFrame(mask, nxt, np.asarray(found[1], float), found[0])
 
 
-def TrackSequence(segmenter: Segmenter, frames, rules: TrackRules | None = None):
+def TrackSequence(segmenter: Segmenter, frames, rules: TrackRules | None = None, *,
+                  forget_after_frames: int = 15):
     """Yields :class:`TrackedFrame` for an iterable of frames in order, each feeding the next.
     A recorded sweep has no plan: the largest blob starts the track, and a frame without the
-    artery keeps its last centroid (the scan instead drops it and restarts within the plan's
-    leash). ``rules``: default :class:`TrackRules`' gate."""
+    artery keeps its last centroid, so the track resumes where it was (the scan instead drops it
+    and restarts within the plan's leash). After ``forget_after_frames`` such frames in a row
+    (0.5 s at 30 frames/s) the track is dropped and the largest blob starts a new one: a track
+    begun on a false blob that then vanished was otherwise never resumed, and the OF-UNet ran
+    without its prior for the rest of the sweep (V5, ``washed`` look: every frame after the
+    first). ``rules``: default :class:`TrackRules`' gate."""
     rules = rules or TrackRules()
-    state, uv = TrackState(), (math.nan, math.nan)
+    state, uv, lost = TrackState(), (math.nan, math.nan), 0
     for frame in frames:
         tracked = TrackFrame(segmenter, frame, state, uv, rules=rules)
         state = tracked.state
         if tracked.centroid_uv is not None:
-            uv = tuple(tracked.centroid_uv)
+            uv, lost = tuple(tracked.centroid_uv), 0
+        else:
+            lost += 1
+            if lost >= forget_after_frames:
+                uv = (math.nan, math.nan)
         yield tracked

@@ -137,3 +137,35 @@ def test_segmentation_artery_segmenter_takes_the_plan_column():
     sim.AdvanceTo(0.1)
     c = seg.GetOutputPort("centroid").Eval(seg.GetMyContextFromRoot(sim.get_context()))
     assert np.isclose(c[0], 29.5)
+
+
+class _Sequence(_Fixed):
+    """A stand-in network whose masks are given frame by frame."""
+
+    def __init__(self, masks, size=32):
+        super().__init__(masks[0], size)
+        self.masks = list(masks)
+
+    def Step(self, frame, state=None):
+        self.mask = self.masks.pop(0)
+        return super().Step(frame, state)
+
+
+def test_segmentation_sweep_track_begun_on_a_vanished_blob_is_dropped_and_restarted():
+    """Offline (no plan) the first frame's largest blob is a false one far from the artery that
+    never comes back: the track holds its place for a while, then starts again on the artery."""
+    from drake_us.segmentation.segmenter import TrackRules, TrackSequence
+
+    artery = np.zeros((64, 64), bool)
+    artery[30:36, 10:16] = True
+    first = artery.copy()
+    first[20:34, 45:59] = True            # a larger false blob 40 px away
+    frames = [np.zeros((64, 64), np.uint8)] * 40
+    net = _Sequence([first] + [artery] * 39)
+    tracked = list(TrackSequence(net, frames, TrackRules(gate_px=8.0), forget_after_frames=5))
+    found = [t.centroid_uv is not None for t in tracked]
+    assert found[0] and tracked[0].centroid_uv[0] > 40       # it began on the false blob
+    assert not any(found[1:6])                                # held its place five frames
+    assert all(found[6:]) and abs(tracked[6].centroid_uv[0] - 12.5) < 1.0
+    # The next frame's prior is the artery again once it is tracked.
+    assert tracked[-1].state.mask.any() and not tracked[3].state.mask.any()
