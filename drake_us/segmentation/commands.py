@@ -33,7 +33,7 @@ def Register(subparsers) -> None:
     d.add_argument("--frames", type=int, default=300, help="frames per sweep (default 300)")
     d.add_argument("--look", default="train",
                    help="scanner look: train (randomised per sweep), or a held-out variation: "
-                   "probe7, probe12, lowgain, hard (default train)")
+                   "probe7, probe12, lowgain, washed, hard (default train)")
     d.add_argument("--hard", action="store_true",
                    help="the test profile as hard as real scans (= --look hard): low gain, heavy speckle and "
                    "noise, out-of-plane drift, a lifted probe edge, fast compression changes (dataset.py)")

@@ -13,7 +13,7 @@ Scanner looks (``look``): ``train`` draws a random setting per sweep around the 
 machine (centre frequency 8..11 MHz, bandwidth 0.55..0.75, transmit focus 15..25 mm, dynamic
 range 50..70 dB, gain -4..4 dB, depth 38..50 mm). Held-out looks for testing robustness, outside
 those ranges: ``probe7`` (a 7 MHz probe: 6.5 MHz, 50 % bandwidth, focus 28 mm, wider PSF and
-coarser speckle), ``probe12`` (12.5 MHz, 80 %), ``lowgain`` (-10 dB gain, 40 dB dynamic range).
+coarser speckle), ``probe12`` (12.5 MHz, 80 %), ``lowgain`` (-10 dB gain, 40 dB dynamic range), ``washed`` (+6 dB gain, 100 dB dynamic range).
 
 ``hard`` is the test profile "as hard as real scans are" (issue 11: the simulator's standard
 sweeps are too clean to tell the two networks apart), everything from the simulator's physics
@@ -55,7 +55,7 @@ from drake_us.errors import DrakeUsError
 
 _log = logging.getLogger(__name__)
 
-LOOKS = ("train", "probe7", "probe12", "lowgain", "hard")
+LOOKS = ("train", "probe7", "probe12", "lowgain", "hard", "washed")
 FRAME_RATE_HZ = 30.0
 
 
@@ -91,6 +91,10 @@ def LookConfig(look: str, rng: np.random.Generator):
         c.probe.transmit_focus_m = 12e-3
     elif look == "lowgain":
         c.tissue.gain_dB, c.image.dynamic_range_dB = -10.0, 40.0
+    elif look == "washed":
+        # A wide dynamic range with the gain up (a "soft" preset): greyer, flatter than any
+        # training look even after its dynamic-range augmentation (at most 93 dB).
+        c.tissue.gain_dB, c.image.dynamic_range_dB = 6.0, 100.0
     elif look == "hard":
         # See the module docstring for why each setting.
         c.tissue.gain_dB, c.image.dynamic_range_dB = -10.0, 50.0
