@@ -92,10 +92,12 @@ class TrainConfig:
     # B-mode grey is log-compressed (0 = the dynamic range below white, 255 = white), so another
     # scanner's dynamic range and dB gain are an affine map of it: the display re-compressed to
     # ratio r times the dynamic range (grey g -> 1 - (1 - g) / r, r < 1 darkens and stretches) ...
-    dynamic_range_ratio_range: list[float] = dc.field(default_factory=lambda: [0.75, 1.33])
+    # Off by default ([1, 1] and [0, 0]): the shipped weights were trained without it;
+    # configs/candidate.yaml turns it on ([0.75, 1.33] and [-0.15, 0.1]; README, Segmentation).
+    dynamic_range_ratio_range: list[float] = dc.field(default_factory=lambda: [1.0, 1.0])
     # ... and a gain offset in fractions of the full grey scale (-0.15: -9 dB on 60 dB). The
     # multiplicative gain and the gamma above change contrast about black (a display's contrast and gamma).
-    gain_offset_range: list[float] = dc.field(default_factory=lambda: [-0.15, 0.1])
+    gain_offset_range: list[float] = dc.field(default_factory=lambda: [0.0, 0.0])
     # Largest Gaussian blur sigma, px at the network input.
     max_blur_px: float = 1.2
     # Largest standard deviation of additive Gaussian noise, grey levels of 255.

@@ -132,6 +132,13 @@ def PerturbPrior(mask: np.ndarray, rng: np.random.Generator, config: TrainConfig
     return out
 
 
+def _Draw(rng: np.random.Generator, p: float, span, identity: float) -> float:
+    lo, hi = span
+    if lo == hi == identity:
+        return identity
+    return rng.uniform(lo, hi) if rng.random() < p else identity
+
+
 def AugmentParams(rng: np.random.Generator, config: TrainConfig) -> dict:
     """One draw of the look augmentation, shared by both frames of a pair."""
     p = config.augment_prob
@@ -141,8 +148,10 @@ def AugmentParams(rng: np.random.Generator, config: TrainConfig) -> dict:
         "blur": rng.uniform(0.3, config.max_blur_px) if rng.random() < p else 0.0,
         "noise": rng.uniform(0, config.max_noise) if rng.random() < p else 0.0,
         "depth": rng.uniform(*config.depth_range) if rng.random() < p else 1.0,
-        "dynamic_range_ratio": rng.uniform(*config.dynamic_range_ratio_range) if rng.random() < p else 1.0,
-        "gain_offset": rng.uniform(*config.gain_offset_range) if rng.random() < p else 0.0,
+        # Drawn only when enabled, so that a config without them keeps its random stream (the
+        # shipped weights' training).
+        "dynamic_range_ratio": _Draw(rng, p, config.dynamic_range_ratio_range, 1.0),
+        "gain_offset": _Draw(rng, p, config.gain_offset_range, 0.0),
         "seed": int(rng.integers(1 << 31)),
     }
 
