@@ -166,7 +166,7 @@ def Augment(image: np.ndarray, params: dict, *, is_mask: bool = False) -> np.nda
     if is_mask:
         return image
     x = image.astype(np.float32) / 255.0
-    r, offset = params.get("dynamic_range_ratio", 1.0), params.get("gain_offset", 0.0)
+    r, offset = params["dynamic_range_ratio"], params["gain_offset"]
     if r != 1.0 or offset != 0.0:
         # Another dynamic range and dB gain: affine in the log-compressed grey, clipped to black.
         x = np.clip(1.0 - (1.0 - x) / r + offset, 0.0, 1.0)
