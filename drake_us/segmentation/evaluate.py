@@ -6,6 +6,9 @@ Each sweep is segmented in frame order at the frames' size and tracked by the sc
 whose truth holds no artery are left out of the means (counted as ``empty_truth``). Beside the
 whole mask's scores, ``tracked_dice`` scores only the component the centering follows (4 mm gate):
 it tells false blobs elsewhere in the image apart from a poor outline of the artery itself.
+Likewise two jitters: ``jitter_px`` of the whole mask's centroid (a one-frame false blob anywhere
+moves it by its share of the area) and ``tracked_jitter_px`` of the tracked artery's centroid, the
+``v_x`` the centering steers by, so the dithering the tracking would give the probe.
 """
 
 from __future__ import annotations
@@ -39,12 +42,13 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     if len(folder) == 0:
         raise DrakeUsError(f"the frame folder {root} holds no frames.")
     sx = folder.geometry.pixel_spacing_m[0]
-    scores, tracked, pred_c, true_c, masks, empty = [], [], [], [], [], 0
+    scores, tracked, pred_c, track_c, true_c, masks, empty = [], [], [], [], [], [], 0
     frames = (folder.Frame(i) for i in range(len(folder)))
     for i, t in enumerate(TrackSequence(segmenter, frames, _SweepRules(folder))):
         truth = folder.Mask(i)
         masks.append(t.mask)
         pred_c.append(Centroid(t.mask))
+        track_c.append(t.centroid_uv if t.centroid_uv is not None else np.full(2, np.nan))
         true_c.append(Centroid(truth))
         if truth.any():
             scores.append(FrameScores(t.mask, truth))
@@ -59,6 +63,7 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     return {"dice": scores[:, 0].tolist(), "precision": scores[:, 1].tolist(), "recall": scores[:, 2].tolist(),
             "tracked_dice": tracked,
             "empty_truth": empty, "jitter_px": jitter_px,
+            "tracked_jitter_px": CentroidJitter(np.asarray(track_c), np.asarray(true_c)),
             "lateral_jitter_m": float(np.sqrt(np.mean(dx * dx))) * sx if len(dx) else float("nan"),
             "masks": masks}
 
@@ -79,19 +84,22 @@ def EvaluateDataset(data_root, volunteers, segmenters: dict, *, looks=None) -> d
                               "frames": int(len(row["dice"])),
                               "empty_truth": int(sum(p["empty_truth"] for p in per)),
                               "jitter_px": float(np.nanmean([p["jitter_px"] for p in per])),
+                              "tracked_jitter_px": float(np.nanmean([p["tracked_jitter_px"] for p in per])),
                               "lateral_jitter_mm": 1e3 * float(np.nanmean([p["lateral_jitter_m"] for p in per]))}
     return table
 
 
 def TableMarkdown(table: dict) -> str:
     """Table I as Markdown."""
-    lines = ["| volunteer | network | dice | precision | recall | tracked dice | centroid jitter (px) | lateral jitter (mm) | frames |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| volunteer | network | dice | precision | recall | tracked dice | centroid jitter (px) "
+             "| tracked jitter (px) | lateral jitter (mm) | frames |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for v, rows in table.items():
         for name, r in rows.items():
             cells = [f"{r[m][0]:.3f} ± {r[m][1]:.3f}" for m in METRICS + ("tracked_dice",)]
             lines.append(f"| {v} | {name} | " + " | ".join(cells)
-                         + f" | {r['jitter_px']:.2f} | {r['lateral_jitter_mm']:.3f} | {r['frames']} |")
+                         + f" | {r['jitter_px']:.2f} | {r['tracked_jitter_px']:.2f} | {r['lateral_jitter_mm']:.3f}"
+                         f" | {r['frames']} |")
     return "\n".join(lines) + "\n"
 
 

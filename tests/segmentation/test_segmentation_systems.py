@@ -169,3 +169,24 @@ def test_segmentation_sweep_track_begun_on_a_vanished_blob_is_dropped_and_restar
     assert all(found[6:]) and abs(tracked[6].centroid_uv[0] - 12.5) < 1.0
     # The next frame's prior is the artery again once it is tracked.
     assert tracked[-1].state.mask.any() and not tracked[3].state.mask.any()
+
+
+def test_segmentation_eval_jitter_of_the_tracked_artery_ignores_a_flickering_false_blob(tmp_path):
+    """Every other frame the stand-in network adds a false blob far from the artery: the whole
+    mask's centroid jumps with it, the tracked artery's (the centering's v_x) does not."""
+    from drake_us.imaging.frame_folder import LoadFrameFolder
+    from drake_us.segmentation.evaluate import EvaluateFolder
+    from drake_us.segmentation.synthetic import WriteSyntheticFolder
+
+    root = WriteSyntheticFolder(tmp_path / "sweep", 12, size_px=96, radius_px=6, start_x_px=30, distractor=False)
+    folder = LoadFrameFolder(root, require_masks=True)
+    masks = []
+    for i in range(len(folder)):
+        m = folder.Mask(i).copy()
+        if i % 2:
+            m[70:84, 70:84] = True
+        masks.append(m)
+    scores = EvaluateFolder(_Sequence(masks), root)
+    assert scores["jitter_px"] > 10.0
+    assert scores["tracked_jitter_px"] < 0.5
+    assert min(scores["tracked_dice"]) > 0.99
