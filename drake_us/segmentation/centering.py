@@ -80,17 +80,28 @@ class TrackRules:
 
     gate_px: float = 30.0
     leash_px: float = math.inf
+    # Where arteries compete for the track, the side of the image the target lies on: -1 the
+    # smaller columns, +1 the larger, 0 no preference (CenteringConfig.target_side).
+    target_side: int = 0
 
     @staticmethod
     def FromConfig(centering, pixel_spacing_x_m: float) -> "TrackRules":
-        """The rules of a ``CenteringConfig`` (``track_gate_m``, ``plan_leash_m``, m) for frames
-        whose columns are ``pixel_spacing_x_m`` apart (the scan's and the centring law's)."""
+        """The rules of a ``CenteringConfig`` (``track_gate_m``, ``plan_leash_m``, m;
+        ``target_side``) for frames whose columns are ``pixel_spacing_x_m`` apart (the scan's and
+        the centring law's)."""
+        if centering.target_side not in (-1, 0, 1):
+            raise DrakeUsError(f"centering.target_side must be -1, 0 or 1, got {centering.target_side!r}.")
         return TrackRules(gate_px=centering.track_gate_m / pixel_spacing_x_m,
-                          leash_px=centering.plan_leash_m / pixel_spacing_x_m)
+                          leash_px=centering.plan_leash_m / pixel_spacing_x_m,
+                          target_side=int(centering.target_side))
+
+
+# A blob competes with the largest for the track when it has at least this share of its area.
+COMPETING_AREA_RATIO = 0.3
 
 
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
-                         leash_px: float = math.inf):
+                         leash_px: float = math.inf, target_side: int = 0, previous_mask: np.ndarray | None = None):
     """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
     (H, W) bool, its centroid (u, v) px), or None.
 
@@ -104,6 +115,18 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     largest, not the nearest: where the radial artery leaves the brachial, a small blob of the
     other branch can lie nearer the plan's column than the artery 5 mm off it; V1 at 140 deg with
     the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
+
+    ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
+    arteries compete. The scan starts on the brachial artery above its bifurcation, and below it
+    the radial and ulnar arteries look alike to the network (a network that finds arteries well
+    marks both) and are alike in size (1.18 and 1.25 mm), so neither the largest nor the one
+    nearest a plan a few millimetres off tells them apart; the side does (the radial is the
+    lateral branch). Where ``target_side`` is set, a new track starts on the blob farthest
+    toward that side among those within the leash with at least ``COMPETING_AREA_RATIO`` of the
+    largest one's area, and a track whose ``previous_mask`` (H, W) bool (the previous frame's
+    tracked artery) now overlaps more than one blob has split, and goes on with the one farthest
+    toward that side (a vein beside the artery overlaps no previous artery mask, so it does not
+    take the track this way).
     """
     if mask is None or not mask.any():
         return None
@@ -114,11 +137,24 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     cents = centroids[1:]
     planned = math.isfinite(expected_u)
     allowed = np.abs(cents[:, 0] - expected_u) <= leash_px if planned else np.ones(len(cents), bool)
+    def Pick(idx: np.ndarray) -> int:
+        """The component, among the competing ``idx``, that the track takes."""
+        if target_side and len(idx) > 1:
+            idx = idx[areas[idx] >= COMPETING_AREA_RATIO * areas[idx].max()]
+            return int(idx[np.argmax(target_side * cents[idx, 0])])
+        return int(idx[np.argmax(areas[idx])])
+
     u0, v0 = previous_uv
+    split = np.zeros(0, int)
+    if target_side and previous_mask is not None and previous_mask.shape == mask.shape:
+        split = np.unique(labels[previous_mask & (labels > 0)]) - 1
+        split = split[allowed[split]]
     if not (math.isfinite(u0) and math.isfinite(v0)):
         if not allowed.any():
             return None
-        k = int(np.argmax(np.where(allowed, areas, -1)))
+        k = Pick(np.flatnonzero(allowed))
+    elif len(split) > 1:
+        k = Pick(split)
     else:
         ui, vi = int(round(u0)), int(round(v0))
         if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:
@@ -213,7 +249,7 @@ class CenteringLaw:
             # uncorrected path puts the artery in.
             found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), self._rules.gate_px,
                                          expected_u=self.ExpectedColumn(x),
-                                         leash_px=self._rules.leash_px)
+                                         leash_px=self._rules.leash_px, target_side=self._rules.target_side)
             centroid_uv = None if found is None else found[1]
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):
             x[LOST] += 1

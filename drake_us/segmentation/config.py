@@ -147,6 +147,14 @@ class CenteringConfig:
     # blob farther off is another vessel (a superficial vein at the wrist's edge, the branch the
     # plan does not follow at the elbow) and neither starts nor continues the track.
     plan_leash_m: float = 0.008
+    # The side of the image, in columns, on which the target lies where arteries compete for the
+    # track (centering.TrackedComponentMask): -1 smaller columns, +1 larger, 0 no preference. The
+    # scan starts on the brachial artery above its bifurcation; below it the radial artery (the
+    # target) is the lateral branch, and with the station's probe (image +x along the probe's +x,
+    # scan direction x beam: toward the medial side of an arm lying palm up, elbow to wrist) the
+    # ulnar artery shows at larger columns (tests/segmentation: every volunteer). A probe turned
+    # about its beam, or a scan from the wrist up, flips it.
+    target_side: int = -1
 
 
 @dc.dataclass

@@ -137,14 +137,17 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     4 mm). What the fallback finds is then the output.
     """
     mask, nxt = segmenter.Step(frame, track)
-    found = TrackedComponentMask(mask, previous_uv, rules.gate_px, expected_u=expected_u, leash_px=rules.leash_px)
+    previous = None
+    if track is not None and track.mask is not None and track.mask.any():
+        previous = cv2.resize(track.mask.astype(np.uint8), (mask.shape[1], mask.shape[0]),
+                              interpolation=cv2.INTER_NEAREST) > 0
+    where = dict(expected_u=expected_u, leash_px=rules.leash_px, target_side=rules.target_side)
+    found = TrackedComponentMask(mask, previous_uv, rules.gate_px, previous_mask=previous, **where)
     if found is None and fallback is not None:
         mask_fb, _ = fallback.Step(frame, None)
-        found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, expected_u=expected_u,
-                                     leash_px=rules.leash_px)
+        found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, previous_mask=previous, **where)
         if found is not None:
-            fresh = TrackedComponentMask(mask_fb, (math.nan, math.nan), rules.gate_px,
-                                         expected_u=expected_u, leash_px=rules.leash_px)
+            fresh = TrackedComponentMask(mask_fb, (math.nan, math.nan), rules.gate_px, **where)
             if fresh is None or not np.array_equal(fresh[1], found[1]):
                 found = None
         if found is not None:

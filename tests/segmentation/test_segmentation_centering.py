@@ -117,6 +117,75 @@ def test_segmentation_track_follows_the_plan_not_the_biggest_blob():
     assert np.isclose(uv[0], 29.5)
 
 
+def test_segmentation_competing_arteries_the_track_takes_the_target_side():
+    from drake_us.segmentation.centering import TrackedComponentMask
+
+    # Below the bifurcation: the radial artery (left) and the ulnar (right, a little larger),
+    # both within the leash, the plan's column between them and nearer the ulnar.
+    mask = np.zeros((64, 64), bool)
+    mask[30:36, 20:26] = True   # radial, centroid column 22.5, 36 px
+    mask[30:37, 36:43] = True   # ulnar, centroid column 39, 49 px
+    start = dict(expected_u=34.0, leash_px=20.0)
+    _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, **start)
+    assert np.isclose(uv[0], 39.0)                      # no side: the largest
+    _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, target_side=-1, **start)
+    assert np.isclose(uv[0], 22.5)
+    _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 5.0, target_side=1, **start)
+    assert np.isclose(uv[0], 39.0)
+    # A blob of under a third of the largest's area does not compete (a speck of noise).
+    ulnar_and_speck = mask & (np.arange(64) >= 30)[None, :]
+    ulnar_and_speck[30:33, 10:14] = True   # 12 px against the ulnar's 49
+    _, uv = TrackedComponentMask(ulnar_and_speck, (np.nan, np.nan), 5.0, target_side=-1, **start)
+    assert np.isclose(uv[0], 39.0)
+    # The split: last frame's tracked brachial overlapped both; its centroid lies in the ulnar.
+    brachial = np.zeros((64, 64), bool)
+    brachial[29:38, 23:40] = True
+    _, uv = TrackedComponentMask(mask, (38.0, 33.0), 5.0, previous_mask=brachial, **start)
+    assert np.isclose(uv[0], 39.0)                      # no side: the blob under the centroid
+    _, uv = TrackedComponentMask(mask, (38.0, 33.0), 5.0, target_side=-1, previous_mask=brachial, **start)
+    assert np.isclose(uv[0], 22.5)
+    # A tracked radial artery with a blob beside it that its mask did not overlap (a vein) keeps
+    # its track, whatever side the blob is on.
+    radial = mask & (np.arange(64) < 30)[None, :]
+    _, uv = TrackedComponentMask(mask, (39.0, 33.0), 5.0, target_side=-1, previous_mask=mask & ~radial, **start)
+    assert np.isclose(uv[0], 39.0)
+
+
+def test_segmentation_default_target_side_is_where_the_radial_branch_shows():
+    """For every volunteer, in the first 20 mm below the bifurcation, the ulnar artery shows at
+    larger image columns than the radial artery under the scan's probe poses (ProbePoses along
+    the radial artery, elbow to wrist; the simulator's image frame)."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from drake_us.atlas.anatomy.model import ArmModel
+    from drake_us.imaging.config import UltrasoundConfig
+    from drake_us.imaging.sweep import ArterySkinPath
+
+    half_width_m = UltrasoundConfig().probe.array_width_m / 2
+    X_PI = RigidTransform(RollPitchYaw(np.pi / 2, 0, 0), [-half_width_m, 0.0, 0.0])  # as BModeSimulator
+    side = CenteringConfig().target_side
+    seen = poses_tried = 0
+    for volunteer, elbow_deg in (("V1", 120.0), ("V2", 160.0), ("V3", 140.0), ("V4", 120.0), ("V5", 140.0),
+                                 ("V6", 160.0)):
+        arm = ArmModel(volunteer, elbow_deg)
+        poses = ArterySkinPath(arm, start_m=0.0)
+        radial = arm.VesselCenterline("radial", 0.5e-3)[:, :3]
+        ulnar = arm.VesselCenterline("ulnar", 0.5e-3)[:, :3]
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(
+            np.array([X.translation() for X in poses]), axis=0), axis=1))])
+        for X_AP in [X for X, s_k in zip(poses, s) if 2e-3 <= s_k <= 20e-3]:
+            poses_tried += 1
+            X_IA = (X_AP @ X_PI).inverse()
+            x_r, x_u = [(X_IA.rotation().matrix() @ c.T).T + X_IA.translation() for c in (radial, ulnar)]
+            # Each vessel where it crosses the image plane (z of I is across it).
+            r, u = x_r[np.argmin(np.abs(x_r[:, 2]))], x_u[np.argmin(np.abs(x_u[:, 2]))]
+            if 0 <= u[0] <= 2 * half_width_m and u[0] - r[0] > 1e-3:
+                seen += 1
+            assert np.sign(u[0] - r[0]) == -side or abs(u[0] - r[0]) < 1e-3, (volunteer, elbow_deg, u, r)
+    # Both in the image, more than 1 mm apart, in most of these frames.
+    assert seen >= 0.8 * poses_tried, (seen, poses_tried)
+
+
 def test_segmentation_expected_column_is_the_plan_seen_from_the_probe():
     cl = CenteringLaw(CenteringConfig(), X_PI.rotation().matrix(), W, SX)
     x = law.InitialState()
