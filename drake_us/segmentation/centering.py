@@ -81,8 +81,10 @@ class TrackRules:
     gate_px: float = 30.0
     leash_px: float = math.inf
     # Where arteries compete for the track, the side of the image the target lies on: -1 the
-    # smaller columns, +1 the larger, 0 no preference (CenteringConfig.target_side).
+    # smaller columns, +1 the larger, 0 no preference (CenteringConfig.target_side), and the
+    # frames in a row a rival on that side must hold to take a running track over.
     target_side: int = 0
+    challenge_frames: int = 3
 
     @staticmethod
     def FromConfig(centering, pixel_spacing_x_m: float) -> "TrackRules":
@@ -101,7 +103,7 @@ COMPETING_AREA_RATIO = 0.3
 
 
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
-                         leash_px: float = math.inf, target_side: int = 0, previous_mask: np.ndarray | None = None):
+                         leash_px: float = math.inf, target_side: int = 0):
     """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
     (H, W) bool, its centroid (u, v) px), or None.
 
@@ -117,16 +119,10 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
 
     ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
-    arteries compete. The scan starts on the brachial artery above its bifurcation, and below it
-    the radial and ulnar arteries look alike to the network (a network that finds arteries well
-    marks both) and are alike in size (1.18 and 1.25 mm), so neither the largest nor the one
-    nearest a plan a few millimetres off tells them apart; the side does (the radial is the
-    lateral branch). Where ``target_side`` is set, a new track starts on the blob farthest
-    toward that side among those within the leash with at least ``COMPETING_AREA_RATIO`` of the
-    largest one's area, and a track whose ``previous_mask`` (H, W) bool (the previous frame's
-    tracked artery) now overlaps more than one blob has split, and goes on with the one farthest
-    toward that side (a vein beside the artery overlaps no previous artery mask, so it does not
-    take the track this way).
+    arteries compete (CenteringConfig.target_side). Where it is set, a new track starts on the
+    blob farthest toward that side among those within the leash with at least
+    ``COMPETING_AREA_RATIO`` of the largest one's area (segmenter.TrackFrame also hands a running
+    track over to such a blob).
     """
     if mask is None or not mask.any():
         return None
@@ -145,16 +141,10 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
         return int(idx[np.argmax(areas[idx])])
 
     u0, v0 = previous_uv
-    split = np.zeros(0, int)
-    if target_side and previous_mask is not None and previous_mask.shape == mask.shape:
-        split = np.unique(labels[previous_mask & (labels > 0)]) - 1
-        split = split[allowed[split]]
     if not (math.isfinite(u0) and math.isfinite(v0)):
         if not allowed.any():
             return None
         k = Pick(np.flatnonzero(allowed))
-    elif len(split) > 1:
-        k = Pick(split)
     else:
         ui, vi = int(round(u0)), int(round(v0))
         if 0 <= vi < mask.shape[0] and 0 <= ui < mask.shape[1] and labels[vi, ui] > 0:

@@ -33,6 +33,8 @@ class TrackState:
 
     frame: np.ndarray | None = None  # (S, S) uint8, the previous frame resampled
     mask: np.ndarray | None = None   # (S, S) bool, the previous mask (TrackFrame: the artery's)
+    # Frames in a row in which another artery on the target's side challenged the track (TrackFrame).
+    challenged: int = 0
 
 
 class TrackedFrame(NamedTuple):
@@ -135,23 +137,38 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     OF-UNet let go of a small blob of the other branch, the fallback that simply continued the
     track kept it on that branch while the artery lay beside it (V1 at 140 deg, path moved
     4 mm). What the fallback finds is then the output.
+
+    With ``rules.target_side`` set, a running track is handed over to the blob a new track would
+    start on (the one farthest toward that side among those of comparable size within the leash)
+    once it has lain on the target's side of the tracked one, by more than half the gate, for
+    ``rules.challenge_frames`` frames in a row. The scan starts on the brachial artery, which the
+    network marks though it is not the target, and the radial artery leaves it as a new blob 5 mm
+    to the lateral side while the brachial runs on into the ulnar (V1 at 140 deg: the track
+    stayed on the ulnar for 0.6 s with the shipped weights; a network that marks the ulnar more
+    often kept it there for 3 s, until it left the plan's leash).
     """
     mask, nxt = segmenter.Step(frame, track)
-    previous = None
-    if track is not None and track.mask is not None and track.mask.any():
-        previous = cv2.resize(track.mask.astype(np.uint8), (mask.shape[1], mask.shape[0]),
-                              interpolation=cv2.INTER_NEAREST) > 0
     where = dict(expected_u=expected_u, leash_px=rules.leash_px, target_side=rules.target_side)
-    found = TrackedComponentMask(mask, previous_uv, rules.gate_px, previous_mask=previous, **where)
+    found = TrackedComponentMask(mask, previous_uv, rules.gate_px, **where)
+    challenged = 0
+    if found is not None and rules.target_side and math.isfinite(previous_uv[0]):
+        # The blob a new track would start on, if it lies on the target's side of the tracked one:
+        # after ``rules.challenge_frames`` such frames in a row it takes the track over.
+        rival = TrackedComponentMask(mask, (math.nan, math.nan), rules.gate_px, **where)
+        if rival is not None and rules.target_side * (rival[1][0] - found[1][0]) > rules.gate_px / 2:
+            challenged = (track.challenged if track is not None else 0) + 1
+            if challenged >= rules.challenge_frames:
+                found, challenged = rival, 0
     if found is None and fallback is not None:
         mask_fb, _ = fallback.Step(frame, None)
-        found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, previous_mask=previous, **where)
+        found = TrackedComponentMask(mask_fb, previous_uv, rules.gate_px, **where)
         if found is not None:
             fresh = TrackedComponentMask(mask_fb, (math.nan, math.nan), rules.gate_px, **where)
             if fresh is None or not np.array_equal(fresh[1], found[1]):
                 found = None
         if found is not None:
             mask = mask_fb
+    nxt = dc.replace(nxt, challenged=challenged)
     if nxt.mask is not None:
         size = nxt.mask.shape
         nxt = dc.replace(nxt, mask=np.zeros(size, bool) if found is None else cv2.resize(

@@ -243,10 +243,15 @@ def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(
     # It stays near the centre after that, though not within 0.5 mm: the artery runs up to about
     # 2 mm either way of the loop's reach as the path goes on (measured: issue 11's note).
     assert np.all(np.abs(off[reached[0]:]) <= 2.5e-3), np.abs(off[reached[0]:]).max()
-    # Without the decay the correction overshoots the centre more: past zero, the other way.
+    # Without the decay the correction overshoots the centre: past zero, the other way (measured
+    # 0.18 mm, where the artery's truth centroid is good to ~0.01 mm); the paper's sigma = 0.8
+    # does not cross it. Small, because the law replays the trajectory source's blend, so only the
+    # robot's lag behind it is unmodelled (the kinematic loop of tests/segmentation, a 20 rad/s
+    # robot: 0.53 against 0.03 mm).
+    # Over the reach: the first 3 s (the artery's own course later wanders either way).
     sign = np.sign(off[0])
-    overshoot = {s: max(0.0, float(np.max(-sign * o))) for s, (_, o) in results.items()}
-    assert overshoot[1.0] > overshoot[0.8] + 0.2e-3, overshoot
+    overshoot = {s: max(0.0, float(np.max(-sign * o[ts - ts[0] <= 3.0]))) for s, (ts, o) in results.items()}
+    assert overshoot[0.8] < 0.05e-3 and overshoot[1.0] > overshoot[0.8] + 0.1e-3, overshoot
 
 
 @pytest.mark.parametrize("args, message", [

@@ -137,18 +137,6 @@ def test_segmentation_competing_arteries_the_track_takes_the_target_side():
     ulnar_and_speck[30:33, 10:14] = True   # 12 px against the ulnar's 49
     _, uv = TrackedComponentMask(ulnar_and_speck, (np.nan, np.nan), 5.0, target_side=-1, **start)
     assert np.isclose(uv[0], 39.0)
-    # The split: last frame's tracked brachial overlapped both; its centroid lies in the ulnar.
-    brachial = np.zeros((64, 64), bool)
-    brachial[29:38, 23:40] = True
-    _, uv = TrackedComponentMask(mask, (38.0, 33.0), 5.0, previous_mask=brachial, **start)
-    assert np.isclose(uv[0], 39.0)                      # no side: the blob under the centroid
-    _, uv = TrackedComponentMask(mask, (38.0, 33.0), 5.0, target_side=-1, previous_mask=brachial, **start)
-    assert np.isclose(uv[0], 22.5)
-    # A tracked radial artery with a blob beside it that its mask did not overlap (a vein) keeps
-    # its track, whatever side the blob is on.
-    radial = mask & (np.arange(64) < 30)[None, :]
-    _, uv = TrackedComponentMask(mask, (39.0, 33.0), 5.0, target_side=-1, previous_mask=mask & ~radial, **start)
-    assert np.isclose(uv[0], 39.0)
 
 
 def test_segmentation_default_target_side_is_where_the_radial_branch_shows():

@@ -190,3 +190,28 @@ def test_segmentation_eval_jitter_of_the_tracked_artery_ignores_a_flickering_fal
     assert scores["jitter_px"] > 10.0
     assert scores["tracked_jitter_px"] < 0.5
     assert min(scores["tracked_dice"]) > 0.99
+
+
+def test_segmentation_a_rival_on_the_target_side_takes_the_track_over_after_three_frames():
+    """The track runs on the brachial (right); the radial artery appears as a new blob 20 px to
+    its left (the target's side): after three frames in a row it has the track. A blob on the
+    other side never takes it, nor one that shows for two frames only."""
+    from drake_us.segmentation.segmenter import TrackRules, TrackSequence
+
+    def Blobs(*columns):
+        m = np.zeros((64, 64), bool)
+        for c in columns:
+            m[30:37, c - 3:c + 4] = True
+        return m
+
+    rules = TrackRules(gate_px=8.0, leash_px=40.0, target_side=-1)
+    frames = [np.zeros((64, 64), np.uint8)] * 12
+    net = _Sequence([Blobs(40)] * 2 + [Blobs(40, 20)] * 2 + [Blobs(40)] + [Blobs(40, 20)] * 7)
+    u = [t.centroid_uv[0] for t in TrackSequence(net, frames, rules)]
+    assert np.allclose(u[:7], 40.0)      # two frames, a break, then two more: not yet
+    assert np.allclose(u[7:], 20.0)      # the third in a row hands it over
+    net = _Sequence([Blobs(30)] * 2 + [Blobs(30, 50)] * 10)
+    assert np.allclose([t.centroid_uv[0] for t in TrackSequence(net, frames, rules)], 30.0)
+    # Without a side the track stays where it is.
+    net = _Sequence([Blobs(40)] * 2 + [Blobs(40, 20)] * 10)
+    assert np.allclose([t.centroid_uv[0] for t in TrackSequence(net, frames, TrackRules(gate_px=8.0))], 40.0)
