@@ -92,8 +92,9 @@ class TrainConfig:
     # B-mode grey is log-compressed (0 = the dynamic range below white, 255 = white), so another
     # scanner's dynamic range and dB gain are an affine map of it: the display re-compressed to
     # ratio r times the dynamic range (grey g -> 1 - (1 - g) / r, r < 1 darkens and stretches) ...
-    # Off by default ([1, 1] and [0, 0]): the shipped weights were trained without it;
-    # configs/candidate.yaml turns it on ([0.75, 1.33] and [-0.15, 0.1]; README, Segmentation).
+    # Off by default ([1, 1] and [0, 0], drawn only when on, so configs/subset.yaml and the tests
+    # keep their random stream); configs/shipped.yaml, which trained the shipped weights, turns it
+    # on ([0.75, 1.33] and [-0.15, 0.1]; README, Segmentation).
     dynamic_range_ratio_range: list[float] = dc.field(default_factory=lambda: [1.0, 1.0])
     # ... and a gain offset in fractions of the full grey scale (-0.15: -9 dB on 60 dB). The
     # multiplicative gain and the gamma above change contrast about black (a display's contrast and gamma).

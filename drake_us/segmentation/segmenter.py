@@ -129,8 +129,8 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     the column where the plan puts the artery, px (NaN: no plan). The next frame's prior is the
     tracked artery's component alone (none when it was not found), not the network's whole
     output: a false blob that the OF-UNet's prior carried forward lived on for several frames
-    (hard test sweeps of V5: dice 0.745 +- 0.140 fed the whole output, 0.859 +- 0.085 fed the
-    artery, the U-Net 0.819 +- 0.117). ``fallback``: a single-frame network that looks again
+    (earlier weights, hard test sweeps of V5: dice 0.745 +- 0.140 fed the whole output, 0.859 +-
+    0.085 fed the artery, the U-Net 0.819 +- 0.117). ``fallback``: a single-frame network that looks again
     where the tracking network's mask holds no tracked artery (once the OF-UNet has lost the
     artery its attention stays on what it still sees). The fallback's find counts only where a
     new track would start on it too (the largest component within the plan's leash): where the
