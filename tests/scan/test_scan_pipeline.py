@@ -240,11 +240,12 @@ def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(
     assert abs(off[0]) > 0.003                       # it did start about 4 mm off
     reached = np.flatnonzero(np.abs(off) <= 0.5e-3)
     assert reached.size and t[reached[0]] - t[0] <= 2.0, (t[reached[:1]] - t[0], off[:40])
-    # It stays near the centre after that, though not within 0.5 mm: the artery runs up to about
-    # 2 mm either way of the loop's reach as the path goes on (measured: issue 11's note).
-    assert np.all(np.abs(off[reached[0]:]) <= 2.5e-3), np.abs(off[reached[0]:]).max()
+    # It stays there: within 0.5 mm in 95 % of the frames after that, never 1 mm off (measured:
+    # 0.33 mm and 0.50 mm; the loop lags a little behind the artery's own course).
+    after = np.abs(off[reached[0]:])
+    assert np.percentile(after, 95) <= 0.5e-3 and after.max() <= 1.0e-3, (np.percentile(after, 95), after.max())
     # Without the decay the correction overshoots the centre: past zero, the other way (measured
-    # 0.18 mm, where the artery's truth centroid is good to ~0.01 mm); the paper's sigma = 0.8
+    # 0.38 mm, where the artery's truth centroid is good to ~0.01 mm); the paper's sigma = 0.8
     # does not cross it. Small, because the law replays the trajectory source's blend, so only the
     # robot's lag behind it is unmodelled (the kinematic loop of tests/segmentation, a 20 rad/s
     # robot: 0.53 against 0.03 mm).
