@@ -250,7 +250,8 @@ def ReadGrey(path, what: str = "image") -> np.ndarray:
     return image
 
 
-def _ReadImageJson(path: Path) -> ImageGeometry:
+def ReadImageJson(path: Path) -> ImageGeometry:
+    """The ImageGeometry of a frame folder's ``image.json``; DrakeUsError when it is malformed."""
     try:
         data = json.loads(path.read_text())
         geometry = ImageGeometry(width_px=int(data["width_px"]), height_px=int(data["height_px"]),
@@ -325,4 +326,4 @@ def LoadFrameFolder(root, *, masks=None, require_masks: bool = False) -> FrameFo
         raise DrakeUsError(f"the frame folder {root} has no masks/ (pass a mask folder).")
     calibration = LoadCalibration(root / "X_PI.yaml")
     return FrameFolder(root=root, t_s=t, pose_rows=poses, frame_paths=frame_paths, mask_paths=mask_paths,
-                       geometry=_ReadImageJson(root / "image.json"), X_PI=calibration.X)
+                       geometry=ReadImageJson(root / "image.json"), X_PI=calibration.X)

@@ -73,6 +73,8 @@ def Register(subparsers) -> None:
     p.add_argument("--model", choices=("ofunet", "unet"), default="ofunet")
     p.add_argument("--checkpoint", help="checkpoint (default: the shipped weights of --model)")
     p.add_argument("--out", required=True, help="output folder: OUT/masks/000000.png ...")
+    p.add_argument("--whole-mask", action="store_true",
+                   help="write the network's whole output, not only the tracked artery")
     p.set_defaults(func=_RunPredict)
 
 
@@ -132,6 +134,6 @@ def _RunEval(args) -> int:
 def _RunPredict(args) -> int:
     from drake_us.segmentation.predict import PredictFolder
 
-    n = PredictFolder(_Segmenter(args.model, args.checkpoint), args.frames, args.out)
+    n = PredictFolder(_Segmenter(args.model, args.checkpoint), args.frames, args.out, whole_mask=args.whole_mask)
     print(json.dumps({"frames": n, "masks": str(Path(args.out) / "masks")}))
     return 0

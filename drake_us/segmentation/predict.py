@@ -25,14 +25,29 @@ def FramePaths(root) -> list[Path]:
     return paths
 
 
-def PredictFolder(segmenter: Segmenter, frames_dir, out_dir) -> int:
+def PredictFolder(segmenter: Segmenter, frames_dir, out_dir, *, whole_mask: bool = False) -> int:
     """Writes ``out_dir/masks/000000.png ...`` (0/255, each frame's size); returns the count.
-    The sweep is tracked (``Segmenter.Sequence``): the OF-UNet's prior is the previous frame's
-    tracked artery; each mask written is the network's whole output."""
+    The sweep is tracked (``segmenter.TrackSequence``): the OF-UNet's prior is the previous
+    frame's tracked artery. Each mask written is the tracked artery alone (empty where none was
+    tracked), as the scan records it and the reconstruction reads it: where another artery is in
+    view (the ulnar beside the radial below the bifurcation) the networks mark it too. With
+    ``whole_mask`` it is the network's whole output."""
+    from drake_us.segmentation.segmenter import TrackSequence
+
     paths = FramePaths(frames_dir)
+    rules = None
+    if (Path(frames_dir) / "image.json").is_file():
+        # A frame folder: the scan's rules at its pixel size (4 mm gate, the target's side).
+        from drake_us.imaging.frame_folder import ReadImageJson
+        from drake_us.segmentation.centering import TrackRules
+        from drake_us.segmentation.config import CenteringConfig
+
+        geometry = ReadImageJson(Path(frames_dir) / "image.json")
+        rules = TrackRules.FromConfig(CenteringConfig(), geometry.pixel_spacing_m[0])
     masks_dir = Path(out_dir) / "masks"
     masks_dir.mkdir(parents=True, exist_ok=True)
     frames = (ReadGrey(path, "frame") for path in paths)
-    for i, mask in enumerate(segmenter.Sequence(frames)):
+    for i, t in enumerate(TrackSequence(segmenter, frames, rules)):
+        mask = t.mask if whole_mask else (t.artery if t.artery is not None else np.zeros(t.mask.shape, bool))
         cv2.imwrite(str(masks_dir / FrameName(i)), mask.astype(np.uint8) * 255)
     return len(paths)

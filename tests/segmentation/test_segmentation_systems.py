@@ -215,3 +215,31 @@ def test_segmentation_a_rival_on_the_target_side_takes_the_track_over_after_thre
     # Without a side the track stays where it is.
     net = _Sequence([Blobs(40)] * 2 + [Blobs(40, 20)] * 10)
     assert np.allclose([t.centroid_uv[0] for t in TrackSequence(net, frames, TrackRules(gate_px=8.0))], 40.0)
+
+
+def test_segmentation_predict_writes_the_tracked_artery_or_the_whole_mask(tmp_path):
+    """``segment predict`` writes what the scan records (the tracked artery), or with
+    ``whole_mask`` the network's whole output (here with a second vessel far from the first)."""
+    import cv2
+
+    from drake_us.imaging.frame_folder import LoadFrameFolder
+    from drake_us.segmentation.predict import PredictFolder
+    from drake_us.segmentation.synthetic import WriteSyntheticFolder
+
+    root = WriteSyntheticFolder(tmp_path / "sweep", 6, size_px=96, radius_px=6, start_x_px=30, distractor=False)
+    folder = LoadFrameFolder(root, require_masks=True)
+    masks = []
+    for i in range(len(folder)):
+        m = folder.Mask(i).copy()
+        m[70:84, 70:84] = True    # another vessel, larger, far to the right of the artery
+        masks.append(m)
+    for whole in (False, True):
+        PredictFolder(_Sequence(list(masks)), root, tmp_path / f"out_{whole}", whole_mask=whole)
+        written = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0
+                   for p in sorted((tmp_path / f"out_{whole}" / "masks").glob("*.png"))]
+        assert len(written) == 6
+        assert all(w[75, 75] == whole for w in written)
+    # A frame folder gives the scan's rules: of two comparable blobs the track starts on the one
+    # on the target's side (smaller columns), the artery here, though the other is larger.
+    tracked = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) > 0 for p in sorted((tmp_path / "out_False" / "masks").glob("*.png"))]
+    assert all((w & folder.Mask(i)).sum() >= 0.9 * folder.Mask(i).sum() for i, w in enumerate(tracked))
