@@ -117,6 +117,7 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     largest, not the nearest: where the radial artery leaves the brachial, a small blob of the
     other branch can lie nearer the plan's column than the artery 5 mm off it; V1 at 140 deg with
     the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
+    (The largest, unless ``target_side`` says otherwise.)
 
     ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
     arteries compete (CenteringConfig.target_side). Where it is set, a new track starts on the
@@ -133,6 +134,7 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     cents = centroids[1:]
     planned = math.isfinite(expected_u)
     allowed = np.abs(cents[:, 0] - expected_u) <= leash_px if planned else np.ones(len(cents), bool)
+
     def Pick(idx: np.ndarray) -> int:
         """The component, among the competing ``idx``, that the track takes."""
         if target_side and len(idx) > 1:

@@ -130,10 +130,10 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     tracked artery's component alone (none when it was not found), not the network's whole
     output: a false blob that the OF-UNet's prior carried forward lived on for several frames
     (earlier weights, hard test sweeps of V5: dice 0.745 +- 0.140 fed the whole output, 0.859 +-
-    0.085 fed the artery, the U-Net 0.819 +- 0.117). ``fallback``: a single-frame network that looks again
-    where the tracking network's mask holds no tracked artery (once the OF-UNet has lost the
-    artery its attention stays on what it still sees). The fallback's find counts only where a
-    new track would start on it too (the largest component within the plan's leash): where the
+    0.085 fed the artery, the U-Net 0.819 +- 0.117). ``fallback``: a single-frame network that
+    looks again where the tracking network's mask holds no tracked artery (once the OF-UNet has
+    lost the artery its attention stays on what it still sees). The fallback's find counts only
+    where a new track would start on it too (TrackedComponentMask without a track): where the
     OF-UNet let go of a small blob of the other branch, the fallback that simply continued the
     track kept it on that branch while the artery lay beside it (V1 at 140 deg, path moved
     4 mm). What the fallback finds is then the output.
@@ -143,9 +143,9 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     once it has lain on the target's side of the tracked one, by more than half the gate, for
     ``rules.challenge_frames`` frames in a row. The scan starts on the brachial artery, which the
     network marks though it is not the target, and the radial artery leaves it as a new blob 5 mm
-    to the lateral side while the brachial runs on into the ulnar (V1 at 140 deg: the track
-    stayed on the ulnar for 0.6 s with the shipped weights; a network that marks the ulnar more
-    often kept it there for 3 s, until it left the plan's leash).
+    to the lateral side while the brachial runs on into the ulnar (V1 at 140 deg, path moved
+    4 mm: the track stayed on the ulnar for 0.6 s with the earlier weights; the shipped ones,
+    which mark the ulnar more often, kept it there for 3 s, until it left the plan's leash).
     """
     mask, nxt = segmenter.Step(frame, track)
     where = dict(expected_u=expected_u, leash_px=rules.leash_px, target_side=rules.target_side)
