@@ -144,8 +144,9 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     ``rules.challenge_frames`` frames in a row. The scan starts on the brachial artery, which the
     network marks though it is not the target, and the radial artery leaves it as a new blob 5 mm
     to the lateral side while the brachial runs on into the ulnar (V1 at 140 deg, path moved
-    4 mm: the track stayed on the ulnar for 0.6 s with the earlier weights; the shipped ones,
-    which mark the ulnar more often, kept it there for 3 s, until it left the plan's leash).
+    4 mm: the track stayed on the ulnar for 0.6 s with the earlier weights; weights trained as
+    the shipped ones, which mark the ulnar more often, kept it there for 3 s, until it left the
+    plan's leash).
     """
     mask, nxt = segmenter.Step(frame, track)
     where = dict(expected_u=expected_u, leash_px=rules.leash_px, target_side=rules.target_side)
