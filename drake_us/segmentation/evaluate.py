@@ -21,17 +21,11 @@ import numpy as np
 
 from drake_us.errors import DrakeUsError
 from drake_us.imaging.frame_folder import LoadFrameFolder
-from drake_us.segmentation.config import CenteringConfig
 from drake_us.segmentation.data import ListSweeps
 from drake_us.segmentation.metrics import Centroid, CentroidJitter, FrameScores
-from drake_us.segmentation.segmenter import Segmenter, TrackRules, TrackSequence
+from drake_us.segmentation.segmenter import Segmenter, SweepRules, TrackSequence
 
 METRICS = ("dice", "precision", "recall")
-
-
-def _SweepRules(folder) -> TrackRules:
-    """The scan's tracking rules (the centring config's gate) at a frame folder's pixel size."""
-    return TrackRules.FromConfig(CenteringConfig(), folder.geometry.pixel_spacing_m[0])
 
 
 def EvaluateFolder(segmenter: Segmenter, root) -> dict:
@@ -44,7 +38,7 @@ def EvaluateFolder(segmenter: Segmenter, root) -> dict:
     sx = folder.geometry.pixel_spacing_m[0]
     scores, tracked, pred_c, track_c, true_c, masks, empty = [], [], [], [], [], [], 0
     frames = (folder.Frame(i) for i in range(len(folder)))
-    for i, t in enumerate(TrackSequence(segmenter, frames, _SweepRules(folder))):
+    for i, t in enumerate(TrackSequence(segmenter, frames, SweepRules(folder.geometry.pixel_spacing_m[0]))):
         truth = folder.Mask(i)
         masks.append(t.mask)
         pred_c.append(Centroid(t.mask))
@@ -112,7 +106,7 @@ def ContourFigure(path, data_root, volunteers, segmenters: dict, *, per_voluntee
         folder = LoadFrameFolder(entry.path, require_masks=True)
         n = len(folder)
         picks = np.linspace(n // 4, n - 1, per_volunteer).astype(int)
-        rules = _SweepRules(folder)
+        rules = SweepRules(folder.geometry.pixel_spacing_m[0])
         masks = {name: seg.Sequence((folder.Frame(i) for i in range(picks[-1] + 1)), rules)
                  for name, seg in segmenters.items()}
         for i in picks:

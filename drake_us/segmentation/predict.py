@@ -32,18 +32,14 @@ def PredictFolder(segmenter: Segmenter, frames_dir, out_dir, *, whole_mask: bool
     tracked), as the scan records it and the reconstruction reads it: where another artery is in
     view (the ulnar beside the radial below the bifurcation) the networks mark it too. With
     ``whole_mask`` it is the network's whole output."""
-    from drake_us.segmentation.segmenter import TrackSequence
+    from drake_us.imaging.frame_folder import ReadImageJson
+    from drake_us.segmentation.segmenter import SweepRules, TrackSequence
 
     paths = FramePaths(frames_dir)
     rules = None
     if (Path(frames_dir) / "image.json").is_file():
         # A frame folder: the scan's rules at its pixel size (4 mm gate, the target's side).
-        from drake_us.imaging.frame_folder import ReadImageJson
-        from drake_us.segmentation.centering import TrackRules
-        from drake_us.segmentation.config import CenteringConfig
-
-        geometry = ReadImageJson(Path(frames_dir) / "image.json")
-        rules = TrackRules.FromConfig(CenteringConfig(), geometry.pixel_spacing_m[0])
+        rules = SweepRules(ReadImageJson(Path(frames_dir) / "image.json").pixel_spacing_m[0])
     masks_dir = Path(out_dir) / "masks"
     masks_dir.mkdir(parents=True, exist_ok=True)
     frames = (ReadGrey(path, "frame") for path in paths)

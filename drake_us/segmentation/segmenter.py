@@ -22,7 +22,7 @@ import torch
 
 from drake_us.errors import DrakeUsError
 from drake_us.segmentation.centering import TrackedComponentMask, TrackRules  # noqa: F401 (re-exported)
-from drake_us.segmentation.config import FlowConfig, NetworkConfig
+from drake_us.segmentation.config import CenteringConfig, FlowConfig, NetworkConfig
 from drake_us.segmentation.flow import MakeFlow, OpticalFlow, WarpMask
 from drake_us.segmentation.networks import OFUNet, UNet
 
@@ -177,6 +177,12 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     if found is None:
         return TrackedFrame(mask, nxt, None, None)
     return TrackedFrame(mask, nxt, np.asarray(found[1], float), found[0])
+
+
+def SweepRules(pixel_spacing_x_m: float) -> TrackRules:
+    """The scan's tracking rules (the default CenteringConfig's gate and target side) for a
+    recorded sweep whose columns are ``pixel_spacing_x_m`` apart, m."""
+    return TrackRules.FromConfig(CenteringConfig(), pixel_spacing_x_m)
 
 
 def TrackSequence(segmenter: Segmenter, frames, rules: TrackRules | None = None, *,
