@@ -1,6 +1,6 @@
 """``drake-us dataset`` and ``drake-us segment train|eval|predict``.
 
-    drake-us dataset --volunteers V1 V2 V3 V4 --sweeps 5 --out D [--frames 300] [--look train]
+    drake-us dataset --volunteers V1 V2 V3 V4 --sweeps 5 --elbow-sweeps 2 --out D [--frames 300] [--look train]
     drake-us dataset --volunteers V5 V6 --sweeps 1 --frames 250 --hard --out T   (the hard test profile)
     drake-us segment train --data D --model ofunet|unet --out CKPT [--config C.yaml] [--resume]
     drake-us segment eval --data T --volunteers V5 V6 [--out DIR] [--ofunet CKPT] [--unet CKPT]
@@ -37,6 +37,10 @@ def Register(subparsers) -> None:
     d.add_argument("--hard", action="store_true",
                    help="the test profile as hard as real scans (= --look hard): low gain, heavy speckle and "
                    "noise, out-of-plane drift, a lifted probe edge, fast compression changes (dataset.py)")
+    d.add_argument("--elbow-sweeps", type=int, default=0,
+                   help="more sweeps per volunteer that start 5-15 mm above the bifurcation, over the brachial "
+                   "artery, where the ulnar artery branches off (default 0; the shipped weights: 2)")
+    d.add_argument("--elbow-frames", type=int, default=150, help="frames per elbow sweep (default 150)")
     d.add_argument("--seed", type=int, default=0, help="seed of the sweep jitter and looks")
     d.add_argument("--out", required=True, help="dataset folder to write")
     d.set_defaults(func=_RunDataset)
@@ -89,13 +93,15 @@ def _Segmenter(model: str, checkpoint):
 def _RunDataset(args) -> int:
     from drake_us.segmentation.dataset import BuildDataset
 
-    if args.sweeps < 1 or args.frames < 2:
-        raise DrakeUsError("--sweeps must be >= 1 and --frames >= 2.")
+    if min(args.sweeps, args.elbow_sweeps) < 0 or args.sweeps + args.elbow_sweeps < 1 or min(
+            args.frames, args.elbow_frames) < 2:
+        raise DrakeUsError("--sweeps and --elbow-sweeps must be >= 0 with at least one sweep in all, and --frames "
+                           "and --elbow-frames >= 2.")
     if args.hard and args.look not in ("train", "hard"):
         raise DrakeUsError(f"--hard is the look 'hard'; it cannot be combined with --look {args.look}.")
     look = "hard" if args.hard else args.look
     summary = BuildDataset(args.out, args.volunteers, sweeps=args.sweeps, frames=args.frames, look=look,
-                           seed=args.seed)
+                           seed=args.seed, elbow_sweeps=args.elbow_sweeps, elbow_frames=args.elbow_frames)
     print(json.dumps(summary))
     return 0
 

@@ -9,6 +9,14 @@ the skin above the artery, with slowly varying jitter (smoothed random walks) in
 - speed along the limb (4..16 mm/s) and contact force (2..9 N, compresses the tissue),
 - the elbow angle (120..160 deg) per sweep.
 
+The mask is the artery a scan from the elbow to the wrist follows, as the paper's "radial artery,
+which starts from the elbow": the radial artery, and the brachial artery above the bifurcation.
+The ulnar artery, as large as the radial and beside it for the first centimetres below the
+bifurcation, is not in the mask. ``elbow_sweeps`` adds sweeps that start 5..15 mm above the
+bifurcation (the scan's own start), so that the networks see the brachial artery branching and the
+ulnar artery as a vessel not to mark; the other sweeps start anywhere along the radial artery
+and few of them show the bifurcation.
+
 Scanner looks (``look``): ``train`` draws a random setting per sweep around the paper's
 machine (centre frequency 8..11 MHz, bandwidth 0.55..0.75, transmit focus 15..25 mm, dynamic
 range 50..70 dB, gain -4..4 dB, depth 38..50 mm). Held-out looks for testing robustness, outside
@@ -134,6 +142,10 @@ def SkinPose(arm, sigma: float, lateral_m: float = 0.0, *, tilt_rad: float = 0.0
     return RigidTransform(R, p + R.matrix()[:, 2] * (force_N / stiffness_N_m))
 
 
+# Where the elbow sweeps start: this far above the bifurcation (rest arc length, m).
+ELBOW_START_ABOVE_BIFURCATION_M = (0.005, 0.015)
+
+
 def ArteryRange(arm) -> tuple[float, float]:
     """Rest arc lengths (m) of the radial artery's ends, 1 cm inside."""
     art = arm._vessels["radial_artery"]
@@ -167,14 +179,21 @@ JITTER = {
 
 
 def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False,
-               jitter: SweepJitter | None = None):
+               jitter: SweepJitter | None = None, from_elbow: bool = False):
     """Probe poses X_AP (list of RigidTransform), forces (N,) N and times (N,) s of one sweep;
-    ``jitter`` (default: ``JITTER["hard"]`` if ``hard`` else ``JITTER["default"]``)."""
+    ``jitter`` (default: ``JITTER["hard"]`` if ``hard`` else ``JITTER["default"]``);
+    ``from_elbow``: start ``ELBOW_START_ABOVE_BIFURCATION_M`` above the bifurcation, over the
+    brachial artery, instead of anywhere along the radial artery."""
     j = jitter or JITTER["hard" if hard else "default"]
     lo, hi = ArteryRange(arm)
     speed = np.clip(0.010 + _Walk(rng, frames, j.speed_walk_m_s), *j.speed_m_s)  # m/s along the limb
     length = float(np.sum(speed) / FRAME_RATE_HZ)
     start = rng.uniform(lo, max(lo, hi - length))
+    if from_elbow:
+        # Above the bifurcation SkinPose keeps the radial artery's angle at its origin, which is
+        # the brachial artery's there: the probe rides over the brachial artery.
+        bifurcation = arm._vessels["radial_artery"].sigma_lo
+        start = bifurcation - rng.uniform(*ELBOW_START_ABOVE_BIFURCATION_M)
     sigma = np.minimum(start + np.concatenate([[0.0], np.cumsum(speed[1:]) / FRAME_RATE_HZ]), hi)
     lateral = _Walk(rng, frames, j.lateral_m)
     tilt = _Walk(rng, frames, j.tilt_deg)
@@ -189,33 +208,45 @@ def SweepPoses(arm, rng: np.random.Generator, frames: int, *, hard: bool = False
     return poses, force, np.arange(frames) / FRAME_RATE_HZ
 
 
+def FollowedArteryMask(frame) -> np.ndarray:
+    """(H, W) bool: the simulated frame's target (the radial artery) and the brachial artery, the
+    artery a scan from the elbow follows down to the bifurcation (module docstring)."""
+    from drake_us.imaging.tissue import LABEL_VALUES
+
+    return frame.mask | (frame.vessel_ids == LABEL_VALUES["brachial_artery"])
+
+
 def _SimulateSweep(job) -> dict:
     from drake_us.atlas.anatomy.model import ArmModel
     from drake_us.imaging.bmode import BModeSimulator
     from drake_us.imaging.frame_folder import FrameFolderWriter, ImageGeometry
     from drake_us.imaging.tissue import AnalyticTissue
 
-    out, volunteer, look, frames, seed = job
+    out, volunteer, look, frames, seed, from_elbow = job
     rng = np.random.default_rng(seed)
     arm = ArmModel(volunteer, float(rng.uniform(120, 160)))
     config = LookConfig(look, rng)
     sim = BModeSimulator(AnalyticTissue(arm), config)
-    poses, force, t = SweepPoses(arm, rng, frames, hard=look == "hard")
+    poses, force, t = SweepPoses(arm, rng, frames, hard=look == "hard", from_elbow=from_elbow)
     geometry = ImageGeometry(width_px=sim.W, height_px=sim.H, pixel_spacing_m=[sim.sx, sim.sy])
     visible = 0
     with FrameFolderWriter(out, geometry, sim.X_PI) as w:
         for k, X_AP in enumerate(poses):
             f = sim.Simulate(X_AP, force_N=float(force[k]), noise_seed=seed * 100003 + k)
-            visible += bool(f.mask.any())
+            mask = FollowedArteryMask(f)
+            visible += bool(mask.any())
             # The arm frame A stands in for the robot base here (no robot in a free-hand sweep).
-            w.Write(float(t[k]), X_AP, f.image, mask=f.mask, vessel_ids=f.vessel_ids)
+            w.Write(float(t[k]), X_AP, f.image, mask=mask, vessel_ids=f.vessel_ids)
     return {"frames": frames, "visible": visible}
 
 
 def BuildDataset(out_dir, volunteers, *, sweeps: int = 5, frames: int = 300, look: str = "train", seed: int = 0,
-                 val_fraction: float = 0.1, processes: int = 2) -> dict:
-    """Simulates ``sweeps`` sweeps per volunteer into ``out_dir`` (one frame folder each) and
-    writes ``dataset.json``; returns a summary dict."""
+                 val_fraction: float = 0.1, processes: int = 2, elbow_sweeps: int = 0,
+                 elbow_frames: int = 150) -> dict:
+    """Simulates ``sweeps`` sweeps per volunteer into ``out_dir`` (one frame folder each,
+    ``{V}_{look}_sNN``) and ``elbow_sweeps`` more of ``elbow_frames`` frames that start above the
+    bifurcation (``{V}_{look}_eNN``), and writes ``dataset.json``; returns a summary dict. The
+    elbow sweeps draw their own seeds: adding them leaves the other sweeps as they were."""
     from drake_us.atlas.anatomy.subjects import GetSubject
 
     if look not in LOOKS:
@@ -229,7 +260,13 @@ def BuildDataset(out_dir, volunteers, *, sweeps: int = 5, frames: int = 300, loo
         for k in range(sweeps):
             name = f"{v}_{look}_s{k:02d}"
             s = int(np.random.SeedSequence([seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look)]).generate_state(1)[0])
-            jobs.append((out / name, v, look, frames, s))
+            jobs.append((out / name, v, look, frames, s, False))
+            entries.append({"name": name, "volunteer": v, "look": look})
+        for k in range(elbow_sweeps):
+            name = f"{v}_{look}_e{k:02d}"
+            s = int(np.random.SeedSequence([seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look),
+                                            1]).generate_state(1)[0])
+            jobs.append((out / name, v, look, elbow_frames, s, True))
             entries.append({"name": name, "volunteer": v, "look": look})
     path = out / "dataset.json"
     old = json.loads(path.read_text())["sweeps"] if path.is_file() else []
