@@ -256,18 +256,16 @@ def BuildDataset(out_dir, volunteers, *, sweeps: int = 5, frames: int = 300, loo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     entries, jobs = [], []
-    for i, v in enumerate(volunteers):
-        for k in range(sweeps):
-            name = f"{v}_{look}_s{k:02d}"
-            s = int(np.random.SeedSequence([seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look)]).generate_state(1)[0])
-            jobs.append((out / name, v, look, frames, s, False))
-            entries.append({"name": name, "volunteer": v, "look": look})
-        for k in range(elbow_sweeps):
-            name = f"{v}_{look}_e{k:02d}"
-            s = int(np.random.SeedSequence([seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look),
-                                            1]).generate_state(1)[0])
-            jobs.append((out / name, v, look, elbow_frames, s, True))
-            entries.append({"name": name, "volunteer": v, "look": look})
+    # Every volunteer's sweeps along the artery, then every volunteer's elbow sweeps: the index's
+    # order is the training's frame order.
+    for elbow, count, length in ((False, sweeps, frames), (True, elbow_sweeps, elbow_frames)):
+        for i, v in enumerate(volunteers):
+            for k in range(count):
+                name = f"{v}_{look}_{'e' if elbow else 's'}{k:02d}"
+                key = [seed, int(v[1:]) if v[1:].isdigit() else i, k, LOOKS.index(look)] + ([1] if elbow else [])
+                s = int(np.random.SeedSequence(key).generate_state(1)[0])
+                jobs.append((out / name, v, look, length, s, elbow))
+                entries.append({"name": name, "volunteer": v, "look": look})
     path = out / "dataset.json"
     old = json.loads(path.read_text())["sweeps"] if path.is_file() else []
     names = {e["name"] for e in entries}
