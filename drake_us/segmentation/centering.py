@@ -100,6 +100,29 @@ class TrackRules:
 
 # A blob competes with the largest for the track when it has at least this share of its area.
 COMPETING_AREA_RATIO = 0.3
+# Longest-to-shortest axis (from the second moments, px) of a blob that can be the artery. A
+# transverse section of an artery is round: the simulator's truth masks reach 1.84 at most over
+# the test sets (compressed at 12 N, tilted 20 deg, merging at the bifurcation) and 1.73 over the
+# training set. A strip along the image's edge that a network marked (washed look, V5: 8 mm
+# tall, 1.5 mm wide) or a collapsed vein's slit is not, and must neither take nor hold the track.
+MAX_ARTERY_ELONGATION = 3.0
+
+
+def ComponentElongation(labels: np.ndarray, n: int) -> np.ndarray:
+    """(n - 1,) longest-to-shortest axis ratio of components 1..n-1 of ``labels`` (H, W) int, from
+    their second central moments in pixels (a single pixel or a line: inf)."""
+    v, u = np.nonzero(labels)
+    k = labels[v, u]
+    m = np.bincount(k, minlength=n)[1:].astype(float)
+    su, sv = np.bincount(k, u, n)[1:] / m, np.bincount(k, v, n)[1:] / m
+    # Second central moments; + 1/12 px^2 each: a pixel is a unit square, not a point.
+    a = np.bincount(k, u * u, n)[1:] / m - su ** 2 + 1 / 12
+    c = np.bincount(k, v * v, n)[1:] / m - sv ** 2 + 1 / 12
+    b = np.bincount(k, u * v, n)[1:] / m - su * sv
+    t = np.sqrt(((a - c) / 2) ** 2 + b ** 2)
+    lo = (a + c) / 2 - t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(lo > 1e-9, np.sqrt(((a + c) / 2 + t) / np.maximum(lo, 1e-12)), np.inf)
 
 
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
@@ -117,7 +140,8 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     largest, not the nearest: where the radial artery leaves the brachial, a small blob of the
     other branch can lie nearer the plan's column than the artery 5 mm off it; V1 at 140 deg with
     the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
-    (The largest, unless ``target_side`` says otherwise.)
+    (The largest, unless ``target_side`` says otherwise.) A component longer than
+    ``MAX_ARTERY_ELONGATION`` times its width is not an artery's section and is never taken.
 
     ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
     arteries compete (CenteringConfig.target_side). Where it is set, a new track starts on the
@@ -134,6 +158,7 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     cents = centroids[1:]
     planned = math.isfinite(expected_u)
     allowed = np.abs(cents[:, 0] - expected_u) <= leash_px if planned else np.ones(len(cents), bool)
+    allowed &= ComponentElongation(labels, n) <= MAX_ARTERY_ELONGATION
 
     def Pick(idx: np.ndarray) -> int:
         """The component, among the competing ``idx``, that the track takes."""

@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -137,6 +138,28 @@ def test_segmentation_competing_arteries_the_track_takes_the_target_side():
     ulnar_and_speck[30:33, 10:14] = True   # 12 px against the ulnar's 49
     _, uv = TrackedComponentMask(ulnar_and_speck, (np.nan, np.nan), 5.0, target_side=-1, **start)
     assert np.isclose(uv[0], 39.0)
+
+
+def test_segmentation_a_long_strip_is_not_an_artery_and_never_takes_the_track():
+    from drake_us.segmentation.centering import MAX_ARTERY_ELONGATION, ComponentElongation, TrackedComponentMask
+
+    # The artery (round) and, on the target's side, a strip along the image's edge that a network
+    # marked (washed look, V5), larger than the artery.
+    mask = np.zeros((100, 100), bool)
+    cv2.circle(mask.view(np.uint8), (60, 40), 6, 1, -1)
+    mask[10:80, 0:8] = True
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8))
+    elongation = ComponentElongation(labels, n)
+    assert np.sort(elongation)[0] < 1.1 and np.sort(elongation)[1] > MAX_ARTERY_ELONGATION
+    for side in (-1, 0):
+        _, uv = TrackedComponentMask(mask, (np.nan, np.nan), 10.0, target_side=side)
+        assert np.isclose(uv[0], 60.0, atol=0.5)
+    # nor does it hold a track that lies on it
+    assert TrackedComponentMask(mask, (4.0, 40.0), 10.0) is None
+    # A blob compressed to an ellipse of axes 2:1 (more than any simulated artery's) stays one.
+    squashed = np.zeros((100, 100), np.uint8)
+    cv2.ellipse(squashed, (50, 50), (12, 6), 20, 0, 360, 1, -1)
+    assert TrackedComponentMask(squashed > 0, (np.nan, np.nan), 10.0) is not None
 
 
 def test_segmentation_default_target_side_is_where_the_radial_branch_shows():
