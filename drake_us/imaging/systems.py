@@ -9,6 +9,9 @@ frames come from:
 - ``ultrasound.mask``: ``ImageGrey8U`` ground-truth target mask (0/255) where the source knows it
   (simulation, a recorded folder with masks), else zeros.
 
+``SimulatedUltrasoundSource`` adds ``ultrasound.vessel_ids``: ``ImageGrey8U``, every artery's label
+value (the frame folder's ``vessel_ids/``).
+
 Sources: ``SimulatedUltrasoundSource`` (the B-mode simulator driven by the probe's pose in the
 plant, at the frame rate), ``FrameFolderSource`` (replays a recorded frame folder on its own
 clock), ``FrameGrabberSource`` (an OpenCV ``VideoCapture`` device, e.g. an Epiphan grabber on the
@@ -46,6 +49,8 @@ class HeldFrame:
     count: int = 0
     # An asynchronous source's frame in the making: (t_s, X_BP, X_AP, force_N, seed).
     pending: tuple | None = None
+    # The simulator's artery labels of the frame (H, W) uint8 (None: the source does not know them).
+    vessel_ids: np.ndarray | None = None
 
 
 def _ToImage(array: np.ndarray) -> ImageGrey8U:
@@ -134,6 +139,7 @@ class SimulatedUltrasoundSource(_FrameSourceBase):
         - ultrasound.timestamp
         - ultrasound.X_BP
         - ultrasound.mask
+        - ultrasound.vessel_ids
 
     ``X_BP``: abstract RigidTransform, the probe tip in the robot base now. ``X_BA``: abstract
     RigidTransform, the patient's arm frame in the base (default: the constructor's, for a patient
@@ -153,15 +159,23 @@ class SimulatedUltrasoundSource(_FrameSourceBase):
         self._pose_in = self.DeclareAbstractInputPort("X_BP", AbstractValue.Make(RigidTransform()))
         self._arm_in = self.DeclareAbstractInputPort("X_BA", AbstractValue.Make(RigidTransform()))
         self._force_in = self.DeclareVectorInputPort("force_N", 1)
+        self.DeclareAbstractOutputPort(
+            "ultrasound.vessel_ids", lambda: AbstractValue.Make(_ToImage(self._blank)), self._CalcVesselIds,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period_s, 0.0, self._Acquire)
 
+    def _CalcVesselIds(self, context, output):
+        ids = self._Held(context).vessel_ids
+        output.set_value(_ToImage(self._blank if ids is None else ids))
+
     def _Simulate(self, X_AP, force, seed):
+        """(image, mask 0/255, vessel ids, why) of one frame, all (H, W) uint8."""
         try:
             frame = self._sim.Simulate(X_AP, force_N=force, noise_seed=seed)
-            return frame.image, np.where(frame.mask, 255, 0).astype(np.uint8), ""
+            return frame.image, np.where(frame.mask, 255, 0).astype(np.uint8), frame.vessel_ids, ""
         except DrakeUsError as e:
             # A pose the simulator refuses (NaN from a diverging plant) shows as a black frame.
-            return self._blank, self._blank, str(e)
+            return self._blank, self._blank, self._blank, str(e)
 
     @staticmethod
     def _Key(job) -> tuple:
@@ -179,26 +193,26 @@ class SimulatedUltrasoundSource(_FrameSourceBase):
         seed = held.pending[4] + 1 if held.pending is not None else held.count
         job = (context.get_time(), X_BP, X_BA.inverse() @ X_BP, force, seed)
         if not self._async:
-            image, mask, why = self._Simulate(*job[2:])
-            out = HeldFrame(image, mask, job[0], X_BP, held.count + 1)
+            image, mask, ids, why = self._Simulate(*job[2:])
+            out = HeldFrame(image, mask, job[0], X_BP, held.count + 1, vessel_ids=ids)
         else:
             # The frame of the previous period comes out now (one period of latency, as a real
             # scanner's); this period's is simulated on a worker thread meanwhile (the kernels
             # release the GIL), so the imaging runs beside the plant. The worker only computes a
             # pure function of the job's inputs: a missing result (a restored context) is
             # simply computed here, so runs repeat exactly.
-            image, mask, why = held.image, held.mask, ""
+            image, mask, ids, why = held.image, held.mask, held.vessel_ids, ""
             t_frame, X_frame, count = held.t_s, held.X_BP, held.count
             if held.pending is not None:
                 future = self._jobs.pop(self._Key(held.pending), None)
-                image, mask, why = future.result() if future is not None else self._Simulate(*held.pending[2:])
+                image, mask, ids, why = future.result() if future is not None else self._Simulate(*held.pending[2:])
                 t_frame, X_frame, count = held.pending[0], held.pending[1], held.count + 1
             if self._executor is None:
                 from drake_us.worker_threads import SingleWorkerExecutor
 
                 self._executor = SingleWorkerExecutor("ultrasound")
             self._jobs = {self._Key(job): self._executor.submit(self._Simulate, *job[2:])}
-            out = HeldFrame(image, mask, t_frame, X_frame, count, pending=job)
+            out = HeldFrame(image, mask, t_frame, X_frame, count, pending=job, vessel_ids=ids)
         if why:
             _log.warning("ultrasound frame at t = %.3f s is black: %s", out.t_s, why)
         state.get_mutable_abstract_state(self._state).set_value(out)
@@ -339,10 +353,12 @@ class FrameFolderRecorder(LeafSystem):
         - ultrasound.X_BP
         - ultrasound.mask (optional)
         - ultrasound.mask_truth (optional)
+        - ultrasound.vessel_ids (optional)
         - ultrasound.mask_timestamp (optional)
 
     ``ultrasound.mask``: abstract ImageGrey8U, or with ``mask_is_array`` an (H, W) numpy mask (the
-    ArterySegmenter's), to write to masks/; ``ultrasound.mask_truth``: the simulator's mask, to masks_truth/. Connect
+    ArterySegmenter's), to write to masks/; ``ultrasound.mask_truth``: the simulator's mask, to masks_truth/;
+    ``ultrasound.vessel_ids``: the simulator's artery labels, to vessel_ids/. Connect
     them so that they belong to the frame on ``ultrasound.image`` when the recorder runs (its
     events fall at ``offset_s`` into each period), or give ``ultrasound.mask_timestamp`` (1,) the
     time of the frame ``ultrasound.mask`` belongs to (an asynchronous segmenter's masks come
@@ -369,6 +385,7 @@ class FrameFolderRecorder(LeafSystem):
         mask_model = np.zeros((0, 0), bool) if mask_is_array else blank
         self._mask_in = self.DeclareAbstractInputPort("ultrasound.mask", AbstractValue.Make(mask_model))
         self._truth_in = self.DeclareAbstractInputPort("ultrasound.mask_truth", AbstractValue.Make(blank))
+        self._ids_in = self.DeclareAbstractInputPort("ultrasound.vessel_ids", AbstractValue.Make(blank))
         self._mask_time_in = self.DeclareVectorInputPort("ultrasound.mask_timestamp", 1)
         self._blank = np.zeros((geometry.height_px, geometry.width_px), np.uint8)
         self._last_mask_index = None
@@ -383,12 +400,15 @@ class FrameFolderRecorder(LeafSystem):
         t = float(self._time_in.Eval(context)[0])
         if t >= 0 and not (self.writer.count and t <= self.writer.last_time_s):
             image = self._image_in.Eval(context).data[:, :, 0]
-            mask = truth = None
+            mask = truth = ids = None
             if self._with_masks and self._mask_in.HasValue(context):
                 mask = self._blank if late_masks else _MaskArray(self._mask_in.Eval(context), image.shape)
             if self._with_masks and self._truth_in.HasValue(context):
                 truth = _MaskArray(self._truth_in.Eval(context), image.shape)
-            self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask, mask_truth=truth)
+            if self._with_masks and self._ids_in.HasValue(context):
+                ids = np.array(self._ids_in.Eval(context).data[:, :, 0])
+            self.writer.Write(t, self._pose_in.Eval(context), np.array(image), mask=mask, mask_truth=truth,
+                              vessel_ids=ids)
             wrote = True
         if late_masks and self._with_masks and self._mask_in.HasValue(context):
             t_mask = float(self._mask_time_in.Eval(context)[0])

@@ -38,14 +38,19 @@ def test_simulated_source_images_the_plant_pose_at_the_frame_rate_and_the_record
     pose = builder.AddSystem(ConstantValueSource(AbstractValue.Make(X_BP)))
     builder.Connect(pose.get_output_port(), source.GetInputPort("X_BP"))
     rec = _Record(builder, source, tmp_path / "rec", phantom_sim)
+    builder.Connect(source.GetOutputPort("ultrasound.vessel_ids"), rec.GetInputPort("ultrasound.vessel_ids"))
     diagram = builder.Build()
     sim = Simulator(diagram)
     sim.AdvanceTo(0.21)  # frames at 0, 1/30, ..., 0.2 s
     rec.Close()
     ctx = source.GetMyContextFromRoot(sim.get_context())
     image = source.GetOutputPort("ultrasound.image").Eval(ctx).data[:, :, 0]
-    expected = phantom_sim.Simulate(X_BP, force_N=None, noise_seed=6).image  # the 7th frame, t = 0.2 s
+    frame = phantom_sim.Simulate(X_BP, force_N=None, noise_seed=6)  # the 7th frame, t = 0.2 s
+    expected = frame.image
     assert np.array_equal(image, expected)
+    # the simulator's artery labels, in the folder's vessel_ids/
+    ids = cv2.imread(str(tmp_path / "rec" / "vessel_ids" / "000006.png"), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(ids, frame.vessel_ids) and ids.any()
     assert source.GetOutputPort("ultrasound.timestamp").Eval(ctx)[0] == pytest.approx(0.2)
     folder = LoadFrameFolder(tmp_path / "rec")
     assert len(folder) == 7
