@@ -194,27 +194,33 @@ def test_an_arm_that_slides_2_cm_mid_scan_stops_the_scan_below_the_force_limit(t
 
 
 def _ArteryOffsets(run):
-    """(t, lateral offset of the true artery's centroid from the image centre, m) over the scan
-    phase's frames (from the simulator's masks: the truth, not the network's)."""
+    """(t, lateral offset of the followed artery's centroid from the image centre, m, the radial
+    artery in the frame) over the scan phase's frames, from the simulator's artery labels (the
+    truth, not the network's): the brachial artery down to the bifurcation, then the radial (not
+    the ulnar)."""
     import cv2
 
     from drake_us.imaging.frame_folder import LoadFrameFolder
+    from drake_us.imaging.tissue import LABEL_VALUES
+
+    followed = [LABEL_VALUES["radial_artery"], LABEL_VALUES["brachial_artery"]]
 
     folder = LoadFrameFolder(run / "ultrasound")
     log = _ForceLog(run)
     scan_t = log["t"][log["phase"] == "scan"]
     sx = folder.geometry.pixel_spacing_m[0]
-    t, off = [], []
+    t, off, radial = [], [], []
     for k, time_s in enumerate(folder.t_s):
         if not (scan_t[0] <= time_s <= scan_t[-1]):
             continue
-        truth = cv2.imread(str(run / "ultrasound" / "masks_truth" / folder.frame_paths[k].name), cv2.IMREAD_GRAYSCALE)
-        m = cv2.moments((truth > 0).astype(np.uint8), binaryImage=True)
+        ids = cv2.imread(str(run / "ultrasound" / "vessel_ids" / folder.frame_paths[k].name), cv2.IMREAD_UNCHANGED)
+        m = cv2.moments(np.isin(ids, followed).astype(np.uint8), binaryImage=True)
         if m["m00"] == 0:
             continue
         t.append(time_s - scan_t[0])
         off.append((m["m10"] / m["m00"] + 0.5 - folder.geometry.width_px / 2) * sx)
-    return np.array(t), np.array(off)
+        radial.append(bool((ids == followed[0]).any()))
+    return np.array(t), np.array(off), np.array(radial)
 
 
 @pytest.mark.slow
@@ -234,25 +240,33 @@ def test_centering_brings_an_artery_4_mm_off_to_the_image_centre_in_the_station(
         run = tmp_path / f"sigma_{sigma:g}"
         RunScanCase("V1", 140.0, run, config=config, progress=False)
         results[sigma] = _ArteryOffsets(run)
-    t, off = results[0.8]
-    # Measured from the first frame with the artery in it (the path starts at the elbow crease,
-    # above the bifurcation, where the simulator's target is not yet there).
+    t, off, radial = results[0.8]
+    # Measured from the scan's first frame: the path starts at the elbow crease, over the brachial
+    # artery, which the networks mark (the artery the scan follows down to the bifurcation).
     assert abs(off[0]) > 0.003                       # it did start about 4 mm off
     reached = np.flatnonzero(np.abs(off) <= 0.5e-3)
     assert reached.size and t[reached[0]] - t[0] <= 2.0, (t[reached[:1]] - t[0], off[:40])
-    # It stays there: within 0.5 mm in 95 % of the frames after that, never 1 mm off (measured:
-    # 0.33 mm and 0.50 mm; the loop lags a little behind the artery's own course).
+    # It stays there, on the radial artery within 0.5 mm in 95 % of the frames and never 1 mm off
+    # (measured: 0.32 and 0.37 mm). Over the brachial's last centimetre before the bifurcation the
+    # artery bends away from the plan at ~2 mm/s and the loop lags it by up to 0.9 mm (measured
+    # 0.89 mm): never 1 mm off there either.
     after = np.abs(off[reached[0]:])
-    assert np.percentile(after, 95) <= 0.5e-3 and after.max() <= 1.0e-3, (np.percentile(after, 95), after.max())
-    # Without the decay the correction overshoots the centre: past zero, the other way (measured
-    # 0.38 mm, where the artery's truth centroid is good to ~0.01 mm); the paper's sigma = 0.8
-    # does not cross it. Small, because the law replays the trajectory source's blend, so only the
-    # robot's lag behind it is unmodelled (the kinematic loop of tests/segmentation, a 20 rad/s
-    # robot: 0.53 against 0.03 mm).
-    # Over the reach: the first 3 s (the artery's own course later wanders either way).
+    on_radial = np.abs(off[radial & (np.arange(len(off)) >= reached[0])])
+    assert on_radial.size > 100 and np.percentile(on_radial, 95) <= 0.5e-3 and on_radial.max() <= 1.0e-3, (
+        np.percentile(on_radial, 95), on_radial.max())
+    assert after.max() <= 1.0e-3, after.max()
+    # Without the decay the correction overshoots the centre: past zero, the other way, in the
+    # 0.8 s after the reach (measured 0.86 mm, where the artery's truth centroid is good to
+    # ~0.01 mm; later the artery's own course moves it either way); the paper's sigma = 0.8 does
+    # not cross it. The law replays the trajectory source's blend, so only the robot's lag behind
+    # it is unmodelled (the kinematic loop of tests/segmentation, a 20 rad/s robot: 0.53 against
+    # 0.03 mm).
     sign = np.sign(off[0])
-    overshoot = {s: max(0.0, float(np.max(-sign * o[ts - ts[0] <= 3.0]))) for s, (ts, o) in results.items()}
-    assert overshoot[0.8] < 0.05e-3 and overshoot[1.0] > overshoot[0.8] + 0.1e-3, overshoot
+    overshoot = {}
+    for s, (ts, o, _) in results.items():
+        first = ts[np.flatnonzero(np.abs(o) <= 0.5e-3)[0]]
+        overshoot[s] = max(0.0, float(np.max(-sign * o[(ts >= first) & (ts <= first + 0.8)])))
+    assert overshoot[0.8] < 0.05e-3 and overshoot[1.0] > overshoot[0.8] + 0.2e-3, overshoot
 
 
 @pytest.mark.parametrize("args, message", [
