@@ -7,7 +7,7 @@ external CSS or fonts; opens offline) from what a scan's run folder holds::
     RUN/reconstruction/     drake-us reconstruct's outputs: report.json, subsegments.csv
                             (x,y,z,radius[,truth_radius], metres), radii.png, surface_error.png
     RUN/camera/             the RGB-D frame planned on: colour PNG(s), depth PNG (16-bit mm)
-    RUN/ultrasound/         the frame folder (frames/, masks/ predicted, masks_truth/ in sim)
+    RUN/ultrasound/         the frame folder (frames/, masks/ predicted, masks_truth/ and vessel_ids/ in sim)
     RUN/replay.html         Meshcat's replay, linked when present
 
 Anything missing (a scan stopped before reconstruction) shows as missing, with the run's status;

@@ -9,8 +9,8 @@ the scan is done (or stopped), and writes the run folder::
     RUN/registration/        poses.csv (x,y,z,qw,qx,qy,qz of X_BP, base B), truth.csv (the
                              volunteer's skin trajectory, the paper's rule), errors.csv
                              (cross-track and pointwise error per pose, m)
-    RUN/ultrasound/          the frame folder (frames/, masks/ by the OF-UNet, masks_truth/ of the
-                             simulator, frames.csv, image.json, X_PI.yaml)
+    RUN/ultrasound/          the frame folder (frames/, masks/ by the OF-UNet, masks_truth/ and
+                             vessel_ids/ of the simulator, frames.csv, image.json, X_PI.yaml)
     RUN/force_log.csv        one row per control tick (drake_us.scan.simulate.WriteForceLog)
     RUN/reconstruction/      drake-us reconstruct's outputs over the measured stretch, against
                              the volunteer's vessels/radial.csv (the "MRI")

@@ -80,6 +80,7 @@ def test_the_default_scan_completes_and_measures_the_artery(tmp_path):
     frames = sorted((run / "ultrasound" / "frames").glob("*.png"))
     assert len(frames) == len(sorted((run / "ultrasound" / "masks").glob("*.png")))
     assert len(frames) == len(sorted((run / "ultrasound" / "masks_truth").glob("*.png")))
+    assert len(frames) == len(sorted((run / "ultrasound" / "vessel_ids").glob("*.png")))
 
 
 @pytest.mark.slow
