@@ -110,19 +110,18 @@ MAX_ARTERY_ELONGATION = 3.0
 
 def ComponentElongation(labels: np.ndarray, n: int) -> np.ndarray:
     """(n - 1,) longest-to-shortest axis ratio of components 1..n-1 of ``labels`` (H, W) int, from
-    their second central moments in pixels (a single pixel or a line: inf)."""
+    their second central moments in pixels (a single pixel: 1; a line L pixels long: L)."""
     v, u = np.nonzero(labels)
     k = labels[v, u]
     m = np.bincount(k, minlength=n)[1:].astype(float)
     su, sv = np.bincount(k, u, n)[1:] / m, np.bincount(k, v, n)[1:] / m
-    # Second central moments; + 1/12 px^2 each: a pixel is a unit square, not a point.
+    # Second central moments; + 1/12 px^2 each: a pixel is a unit square, not a point. That also
+    # keeps the smaller eigenvalue at 1/12 or more, so the ratio is always finite.
     a = np.bincount(k, u * u, n)[1:] / m - su ** 2 + 1 / 12
     c = np.bincount(k, v * v, n)[1:] / m - sv ** 2 + 1 / 12
     b = np.bincount(k, u * v, n)[1:] / m - su * sv
     t = np.sqrt(((a - c) / 2) ** 2 + b ** 2)
-    lo = (a + c) / 2 - t
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(lo > 1e-9, np.sqrt(((a + c) / 2 + t) / np.maximum(lo, 1e-12)), np.inf)
+    return np.sqrt(((a + c) / 2 + t) / ((a + c) / 2 - t))
 
 
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,

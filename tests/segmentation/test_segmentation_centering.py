@@ -145,10 +145,11 @@ def test_segmentation_a_long_strip_is_not_an_artery_and_never_takes_the_track():
 
     # The artery (round) and, on the target's side, a strip along the image's edge that a network
     # marked (washed look, V5), larger than the artery.
-    mask = np.zeros((100, 100), bool)
-    cv2.circle(mask.view(np.uint8), (60, 40), 6, 1, -1)
-    mask[10:80, 0:8] = True
-    n, labels = cv2.connectedComponents(mask.astype(np.uint8))
+    image = np.zeros((100, 100), np.uint8)
+    cv2.circle(image, (60, 40), 6, 1, -1)
+    image[10:80, 0:8] = 1
+    mask = image > 0
+    n, labels = cv2.connectedComponents(image)
     elongation = ComponentElongation(labels, n)
     assert np.sort(elongation)[0] < 1.1 and np.sort(elongation)[1] > MAX_ARTERY_ELONGATION
     for side in (-1, 0):
