@@ -259,20 +259,23 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         sin_b = np.sqrt(max(0.0, 1.0 - cp * cp))
         if sin_b <= np.sin(np.deg2rad(config.joint_min_bend_deg)):
             break
-        # m_u + s pu ~ m_f + t pf within the plane.
+        # m_u + s pu ~ m_f + t pf within the plane. The detected elbow is compared in that
+        # plane too: the joint lies below the seen surface that the lines run on, and along
+        # a segment that tilts towards the table (the forearm, by about 10 deg as it tapers)
+        # that depth would read as a slide along the 3D axis (3-4 mm at the elbow).
         w0 = P @ (m_u - m_f)
         s_b, t_b = np.linalg.solve(np.array([[1.0, -cp], [cp, -1.0]]), [-(w0 @ pu), -(w0 @ pf)])
-        s_b, t_b = s_b / (pu @ a_u), t_b / (pf @ a_f)  # back to lengths along the 3D axes
-        s_d = (det["elbow"] - m_u) @ a_u
-        t_d = (det["elbow"] - m_f) @ a_f
+        s_d = (P @ (det["elbow"] - m_u)) @ pu
+        t_d = (P @ (det["elbow"] - m_f)) @ pf
         if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_bend_gate_m:
             break  # the crossing is far from the detected elbow: a bad fit, not the elbow
         sb = config.joint_line_sigma_m / sin_b
         ds = _Fuse(s_d, s_b, sj, sb) - s_d
         dt = _Fuse(t_d, t_b, sj, sb) - t_d
-        # The move d in the segments' plane with d . a_u = ds and d . a_f = dt.
-        xy = np.linalg.solve(np.array([[1.0, c], [c, 1.0]]), [ds, dt])
-        d = xy[0] * a_u + xy[1] * a_f
+        # The move d within the plane with d . pu = ds and d . pf = dt; the elbow's depth
+        # stays as detected.
+        xy = np.linalg.solve(np.array([[1.0, cp], [cp, 1.0]]), [ds, dt])
+        d = xy[0] * pu + xy[1] * pf
         jT["elbow"] = det["elbow"] + d
         shift["elbow"] = float(np.linalg.norm(d))
         evidence["elbow"] = f"bend ({np.rad2deg(np.arcsin(sin_b)):.0f} deg)"

@@ -67,6 +67,24 @@ def test_joints_placed_from_the_cloud_beat_the_detected_ones(analytic, angle):
     assert placed.evidence["wrist"] == "visible end"
 
 
+@pytest.mark.parametrize("subject,angle", [("V1", 120.0), ("V3", 140.0), ("V5", 160.0)])
+def test_an_exact_elbow_stays_where_it_is_on_a_forearm_that_tilts_to_the_table(
+        analytic, subject, angle):
+    """The segments' lines run on the seen surface, above the joint, and the tapering forearm
+    tilts towards the table: the crossing must be compared with the elbow in the arm's plane.
+    Read along the tilted 3D axis, the joint's depth showed as a 3-4 mm slide along the forearm
+    and moved an exact elbow by 4-14 mm (more the straighter the arm)."""
+    source, _, _ = analytic
+    config = RegistrationConfig()
+    pS, _, jS = PrepareSource(source, config)
+    case = MakeCase(subject, angle, seed=7, joint_error_m=0.0)
+    pT, _, jT = PrepareTarget(case.target, config)
+    placed = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
+    assert placed.evidence["elbow"].startswith("bend")
+    err = np.linalg.norm(placed.joints["elbow"] - case.model.landmarks_A["elbow"])
+    assert err < 2.5e-3, f"elbow moved {err * 1e3:.1f} mm off"
+
+
 def test_straight_arm_places_the_elbow_by_the_atlas_proportion(analytic):
     source, _, _ = analytic
     config = RegistrationConfig()
