@@ -222,6 +222,7 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
     a_u, a_f = a_u / np.linalg.norm(a_u), a_f / np.linalg.norm(a_f)
     x = config.elbow_exclusion_m
     up_T = fo_T = None
+    last = None  # the previous round's crossing (along upper arm, forearm), m
     for _ in range(max(1, rounds)):
         e = jT["elbow"]
         b = a_u + a_f  # bisector plane normal through the elbow: < 0 upper arm, > 0 forearm
@@ -267,8 +268,17 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         s_b, t_b = np.linalg.solve(np.array([[1.0, -cp], [cp, -1.0]]), [-(w0 @ pu), -(w0 @ pf)])
         s_d = (P @ (det["elbow"] - m_u)) @ pu
         t_d = (P @ (det["elbow"] - m_f)) @ pf
+        _log.debug("elbow crossing %.1f / %.1f mm from the detected elbow along the upper arm / "
+                   "forearm (bend %.0f deg)", 1e3 * (s_b - s_d), 1e3 * (t_b - t_d),
+                   np.rad2deg(np.arcsin(sin_b)))
         if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_bend_gate_m:
             break  # the crossing is far from the detected elbow: a bad fit, not the elbow
+        if last is not None and max(abs(s_b - s_d - last[0]), abs(t_b - t_d - last[1])) > \
+                config.joint_round_gate_m:
+            # Re-cut at the new elbow, a good fit moves by a millimetre or so; one that runs
+            # off (a cut or short segment whose core changes with the cut) keeps the last.
+            break
+        last = (s_b - s_d, t_b - t_d)
         sb = config.joint_line_sigma_m / sin_b
         ds = _Fuse(s_d, s_b, sj, sb) - s_d
         dt = _Fuse(t_d, t_b, sj, sb) - t_d

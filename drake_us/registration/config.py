@@ -100,8 +100,13 @@ class AlignmentConfig:
     joint_line_sigma_m: float = 0.0015
     joint_min_bend_deg: float = 8.0
     # ... and a crossing farther than this (m) along either axis from the detected elbow is a bad
-    # fit (a short or cut segment), not the elbow ...
-    joint_bend_gate_m: float = 0.025
+    # fit (a short or cut segment), not the elbow: four sigmas of the detected joints (the
+    # medial-axis detector's elbow is off by up to 27 mm on arms bent by 20 deg, whose crossing
+    # is still good to a few millimetres) ...
+    joint_bend_gate_m: float = 0.04
+    # ... and a round whose crossing moves farther than this (m) from the last round's (the
+    # cores re-cut at the elbow found) ran off: the last round's elbow stays ...
+    joint_round_gate_m: float = 0.01
     # Without a bend to read, the elbow is fused along the shoulder -> wrist line with the atlas's
     # proportion of that length (sigma joint_ratio_sigma_m); a detected elbow on an arm bent by
     # less than joint_min_bend_deg counts with joint_straight_elbow_sigma_m (a detector finds no

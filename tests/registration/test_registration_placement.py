@@ -85,6 +85,24 @@ def test_an_exact_elbow_stays_where_it_is_on_a_forearm_that_tilts_to_the_table(
     assert err < 2.5e-3, f"elbow moved {err * 1e3:.1f} mm off"
 
 
+def test_an_elbow_detected_3_cm_off_on_a_little_bent_arm_is_placed_from_the_bend(analytic):
+    """The medial-axis detector puts the elbow of arms bent by 20 deg up to 27 mm off along the
+    arm; the crossing is good there, and a 25 mm gate threw it away (pointwise 10.4 mm on V4 at
+    160 deg in the camera benchmark)."""
+    source, _, _ = analytic
+    config = RegistrationConfig()
+    pS, _, jS = PrepareSource(source, config)
+    case = MakeCase("V4", 160.0, seed=3, joint_error_m=0.0)
+    true = case.model.landmarks_A
+    a = (true["wrist"] - true["shoulder"]) / np.linalg.norm(true["wrist"] - true["shoulder"])
+    joints = dict(case.target.joints, elbow=true["elbow"] - 0.03 * a)
+    pT, _, jT = PrepareTarget(ArmCloud(case.target.points, joints), config)
+    placed = PlaceJointsFromSurface(pS, jS, pT, jT, config.alignment)
+    assert placed.evidence["elbow"].startswith("bend"), placed.evidence
+    err = np.linalg.norm(placed.joints["elbow"] - true["elbow"])
+    assert err < 8e-3, f"elbow {err * 1e3:.1f} mm off"
+
+
 def test_straight_arm_places_the_elbow_by_the_atlas_proportion(analytic):
     source, _, _ = analytic
     config = RegistrationConfig()
