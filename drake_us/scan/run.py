@@ -109,12 +109,35 @@ def _AtlasCodeHash() -> str:
     return digest.hexdigest()[:8]
 
 
+def _WithFields(config: ScanPipelineConfig, fields: dict) -> ScanPipelineConfig:
+    """``config`` with the named top-level fields set from plain values (YAML types)."""
+    import yaml
+    from pydrake.common.yaml import yaml_load_typed
+
+    names = {f.name for f in dataclasses.fields(ScanPipelineConfig)}
+    unknown = sorted(set(fields) - names)
+    if unknown:
+        raise DrakeUsError(f"unknown scan option(s) {', '.join(unknown)}: a case option is a "
+                           "RunScanCase keyword (replay, dry_run) or a ScanPipelineConfig field "
+                           f"({', '.join(sorted(names))})")
+    try:
+        return yaml_load_typed(schema=ScanPipelineConfig, data=yaml.safe_dump(dict(fields)),
+                               defaults=config)
+    except Exception as e:  # yaml_load_typed's messages run over many lines
+        raise DrakeUsError(f"scan option(s) {', '.join(sorted(fields))}: "
+                           f"{str(e).splitlines()[0]}") from None
+
+
 def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipelineConfig | None = None,
                 replay: bool = False, meshcat=None, progress: bool = True, dry_run: bool = False,
-                **_) -> dict:
+                **config_fields) -> dict:
     """Runs one scan (see the module docstring); returns the report dictionary. Errors a user
     can cause before anything moves (a bad config, an unknown volunteer) raise DrakeUsError; a
     scan that cannot go on ends with its status in the report instead.
+
+    ``config_fields``: ScanPipelineConfig fields set over ``config`` (``drake-us evaluate
+    --case-option patient_shift_W=[0.1,0,0]``), read as YAML against the schema; a name that is
+    no field is refused rather than dropped.
 
     ``dry_run``: the hardware dry run rehearsed in simulation (MakeScanPipeline's ``dry_run``):
     the path is flown ``config.hardware.dry_run_lift_m`` above the skin and never touches, so
@@ -129,13 +152,15 @@ def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipeli
     from drake_us.scan.pipeline import MakeScanPipeline, MakeSimulatedPatient
     from drake_us.scenario import LoadScenario
 
-    _OneThreadPerWorker()
     config = dataclasses.replace(config) if config is not None else ScanPipelineConfig()
+    if config_fields:
+        config = _WithFields(config, config_fields)
     config.volunteer, config.elbow_deg = volunteer, float(elbow_deg)
     if volunteer not in SUBJECT_IDS:
         raise DrakeUsError(f"--volunteer must be one of {', '.join(SUBJECT_IDS)}, got {volunteer!r}")
     if not (math.isfinite(config.elbow_deg) and 60.0 <= config.elbow_deg <= 180.0):
         raise DrakeUsError(f"--elbow-deg must lie in [60, 180], got {elbow_deg}")
+    _OneThreadPerWorker()
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml_dump_typed(config))

@@ -148,3 +148,19 @@ def test_evaluate_workers_end_when_the_evaluation_is_killed(tmp_path):
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_a_case_option_sets_a_scan_config_field_and_an_unknown_one_is_refused(tmp_path):
+    """``--case-option patient_shift_W=[...]`` used to be dropped without a word (the case
+    function swallowed every keyword it did not know): the reach line's slid scans ran unslid."""
+    from drake_us.scan.config import ScanPipelineConfig
+    from drake_us.scan.run import RunScanCase, _WithFields
+
+    config = _WithFields(ScanPipelineConfig(), ParseCaseOptions(["patient_shift_W=[0.14, 0.01, 0]"]))
+    assert config.patient_shift_W == [0.14, 0.01, 0.0]
+    assert ScanPipelineConfig().patient_shift_W == [0.0, 0.0, 0.0]
+    with pytest.raises(DrakeUsError, match="unknown scan option.*patient_shift:"):
+        RunScanCase("V1", 140.0, tmp_path / "run", patient_shift=[0.1, 0.0, 0.0])
+    with pytest.raises(DrakeUsError, match="patient_shift_W"):
+        RunScanCase("V1", 140.0, tmp_path / "run", patient_shift_W="far")
+    assert not (tmp_path / "run").exists()
