@@ -222,7 +222,7 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
     a_u, a_f = a_u / np.linalg.norm(a_u), a_f / np.linalg.norm(a_f)
     x = config.elbow_exclusion_m
     up_T = fo_T = None
-    last = None  # the previous round's crossing (along upper arm, forearm), m
+    last = None  # the last round's crossing from the detected elbow (upper arm, forearm), m
     for _ in range(max(1, rounds)):
         e = jT["elbow"]
         b = a_u + a_f  # bisector plane normal through the elbow: < 0 upper arm, > 0 forearm
@@ -235,7 +235,6 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         cu, cf = VoxelDown(cu, config.axes_voxel_m)[0], VoxelDown(cf, config.axes_voxel_m)[0]
         m_u, a_u = _LineFit(cu, a_u)
         m_f, a_f = _LineFit(cf, a_f)
-        c = float(a_u @ a_f)
         # The crossing in the plane the arm lies in (normal: the seen side's bulge direction,
         # the thin axis of both cores): the upper arm's surface lies higher than the forearm's,
         # and a 3D closest point of the two tilted lines would mix that height into the
@@ -268,17 +267,16 @@ def PlaceJointsFromSurface(p_S: np.ndarray, joints_S: dict, p_T: np.ndarray, joi
         s_b, t_b = np.linalg.solve(np.array([[1.0, -cp], [cp, -1.0]]), [-(w0 @ pu), -(w0 @ pf)])
         s_d = (P @ (det["elbow"] - m_u)) @ pu
         t_d = (P @ (det["elbow"] - m_f)) @ pf
+        off = np.array([s_b - s_d, t_b - t_d])  # the crossing from the detected elbow
         _log.debug("elbow crossing %.1f / %.1f mm from the detected elbow along the upper arm / "
-                   "forearm (bend %.0f deg)", 1e3 * (s_b - s_d), 1e3 * (t_b - t_d),
-                   np.rad2deg(np.arcsin(sin_b)))
-        if max(abs(s_b - s_d), abs(t_b - t_d)) > config.joint_bend_gate_m:
+                   "forearm (bend %.0f deg)", *(1e3 * off), np.rad2deg(np.arcsin(sin_b)))
+        if np.abs(off).max() > config.joint_bend_gate_m:
             break  # the crossing is far from the detected elbow: a bad fit, not the elbow
-        if last is not None and max(abs(s_b - s_d - last[0]), abs(t_b - t_d - last[1])) > \
-                config.joint_round_gate_m:
+        if last is not None and np.abs(off - last).max() > config.joint_round_gate_m:
             # Re-cut at the new elbow, a good fit moves by a millimetre or so; one that runs
             # off (a cut or short segment whose core changes with the cut) keeps the last.
             break
-        last = (s_b - s_d, t_b - t_d)
+        last = off
         sb = config.joint_line_sigma_m / sin_b
         ds = _Fuse(s_d, s_b, sj, sb) - s_d
         dt = _Fuse(t_d, t_b, sj, sb) - t_d
