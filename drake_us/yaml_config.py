@@ -25,6 +25,23 @@ def LoadConfigFile(schema, path: "str | Path | None", *, what: str):
     try:
         return yaml_load_typed(schema=schema, filename=str(path), defaults=schema())
     except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError with a long message
-        text = str(e).strip()
-        first = text.splitlines()[0] if text else type(e).__name__
-        raise DrakeUsError(f"the {what} {path} is not valid: {first}") from None
+        raise DrakeUsError(f"the {what} {path} is not valid: {_FirstLine(e)}") from None
+
+
+def ConfigWithFields(config, fields: dict, *, what: str):
+    """A copy of the dataclass ``config`` with ``fields`` (name -> plain YAML value: numbers,
+    lists, mappings for nested dataclasses) read over it against its own schema; an unknown
+    name or a wrong type raises DrakeUsError naming ``what``."""
+    import yaml
+    from pydrake.common.yaml import yaml_load_typed
+
+    try:
+        return yaml_load_typed(schema=type(config), data=yaml.safe_dump(dict(fields)),
+                               defaults=config)
+    except Exception as e:
+        raise DrakeUsError(f"{what} {', '.join(sorted(fields))}: {_FirstLine(e)}") from None
+
+
+def _FirstLine(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__

@@ -110,22 +110,19 @@ def _AtlasCodeHash() -> str:
 
 
 def _WithFields(config: ScanPipelineConfig, fields: dict) -> ScanPipelineConfig:
-    """``config`` with the named top-level fields set from plain values (YAML types)."""
-    import yaml
-    from pydrake.common.yaml import yaml_load_typed
+    """``config`` with the named top-level fields set from plain values (YAML types). The case's
+    own volunteer and elbow angle come from its arguments: naming them here is refused, as any
+    name that is no field is, rather than overwritten."""
+    from drake_us.yaml_config import ConfigWithFields
 
-    names = {f.name for f in dataclasses.fields(ScanPipelineConfig)}
+    names = {f.name for f in dataclasses.fields(ScanPipelineConfig)} - {"volunteer", "elbow_deg"}
     unknown = sorted(set(fields) - names)
     if unknown:
         raise DrakeUsError(f"unknown scan option(s) {', '.join(unknown)}: a case option is a "
                            "RunScanCase keyword (replay, dry_run) or a ScanPipelineConfig field "
-                           f"({', '.join(sorted(names))})")
-    try:
-        return yaml_load_typed(schema=ScanPipelineConfig, data=yaml.safe_dump(dict(fields)),
-                               defaults=config)
-    except Exception as e:  # yaml_load_typed's messages run over many lines
-        raise DrakeUsError(f"scan option(s) {', '.join(sorted(fields))}: "
-                           f"{str(e).splitlines()[0]}") from None
+                           f"({', '.join(sorted(names))}); the volunteer and the elbow angle are "
+                           "the case's own")
+    return ConfigWithFields(config, fields, what="scan option(s)")
 
 
 def RunScanCase(volunteer: str, elbow_deg: float, out_dir, *, config: ScanPipelineConfig | None = None,

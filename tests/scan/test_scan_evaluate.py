@@ -163,4 +163,6 @@ def test_a_case_option_sets_a_scan_config_field_and_an_unknown_one_is_refused(tm
         RunScanCase("V1", 140.0, tmp_path / "run", patient_shift=[0.1, 0.0, 0.0])
     with pytest.raises(DrakeUsError, match="patient_shift_W"):
         RunScanCase("V1", 140.0, tmp_path / "run", patient_shift_W="far")
+    with pytest.raises(DrakeUsError, match="unknown scan option.*elbow_deg"):
+        _WithFields(ScanPipelineConfig(), {"elbow_deg": 120.0})  # the case's own argument
     assert not (tmp_path / "run").exists()
