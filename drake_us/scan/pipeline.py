@@ -450,11 +450,10 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     builder.Connect(segmenter.GetOutputPort("mask"), recorder.GetInputPort("ultrasound.mask"))
     if not hardware:
         builder.Connect(frames["ultrasound.mask"], recorder.GetInputPort("ultrasound.mask_truth"))
-        if ultrasound.HasOutputPort("ultrasound.vessel_ids"):
-            # Straight from the source: a dropout withholds whole frames, and the recorder writes
-            # only a frame whose timestamp moved on, which is then the source's own.
-            builder.Connect(ultrasound.GetOutputPort("ultrasound.vessel_ids"),
-                            recorder.GetInputPort("ultrasound.vessel_ids"))
+        # Straight from the (simulated) source: a dropout withholds whole frames, and the
+        # recorder writes only a frame whose timestamp moved on, which is then the source's own.
+        builder.Connect(ultrasound.GetOutputPort("ultrasound.vessel_ids"),
+                        recorder.GetInputPort("ultrasound.vessel_ids"))
     builder.Connect(segmenter.GetOutputPort("mask_timestamp"), recorder.GetInputPort("ultrasound.mask_timestamp"))
 
     drawer = None
