@@ -124,8 +124,12 @@ class ScanPlanner(LeafSystem):
             return EventStatus.DidNothing()
         new = PlannerState(planned_at_s=context.get_time())
         poses = OffsetPoses(PosesFromArray(path), lateral_m=self._lateral_offset_m, lift_m=self._lift_m)
+        aims_W = None
         if self._max_tilt is not None:
+            aims_W = np.array([np.concatenate([X.translation(), X.rotation().matrix()[:, 2]]) for X in poses])
             poses, turned = LimitBeamTilt(poses, self._max_tilt)
+            if not turned:
+                aims_W = None
             if turned:
                 _log.info("t=%.3f s: %d of %d probe poses turned back to %.0f deg from the vertical "
                           "within their image plane", context.get_time(), turned, len(poses),
@@ -134,6 +138,7 @@ class ScanPlanner(LeafSystem):
         try:
             new.plan = PlanScan(self._scenario, poses, self._config,
                                 force_limit_N=self._force_limit_N, ik=self._Ik())
+            new.plan.beam_aims_W = aims_W
             new.status, new.message = PlanStatus.PLANNED, ""
             _log.info("t=%.3f s: scan planned: %.1f s along %d poses", context.get_time(),
                       new.plan.scan.duration, len(path))

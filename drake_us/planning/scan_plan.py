@@ -90,6 +90,11 @@ class ScanPlan:
     # Wall-clock time of the toppra calls, s.
     toppra_s: float
     ik_s: float
+    # (K, 6) where each path pose was aimed, W: the tip position and the unit beam direction as
+    # registered, before the planner turned the beam (planning.path.LimitBeamTilt); None: the
+    # poses were planned as aimed. The centering's plan line follows it (ScanTrajectorySource's
+    # ``aimed_beam``).
+    beam_aims_W: np.ndarray | None = None
 
 
 def _Segment(ik: PathIk, q_path: np.ndarray, timing: TimingConfig, speed: float) -> Segment:

@@ -33,6 +33,10 @@ _STOPPED = 13      # 1 once a stop request ended the scan early (lift off along 
 _STOP_TAU = 14     # scan time at which the stop came, s
 _PAUSED = 15       # 1 while the scan is paused (held in place, pressing)
 _SIZE = 16
+# A command farther than this from every path pose is in the air (approach, home): its beam is
+# taken as aimed (ScanTrajectorySource's ``aimed_beam``), m: twice the centring's largest
+# correction (15 mm), so a corrected command in contact always finds its pose.
+AIM_REACH_M = 0.03
 # The translational part of the command's twist.
 _V_WPD_LINEAR = slice(cmd.V_WPD.start + 3, cmd.V_WPD.stop)
 
@@ -113,6 +117,7 @@ class ScanTrajectorySource(LeafSystem):
         output_ports:
         - command
         - phase
+        - aimed_beam
 
     ``probe_wrench``: (6,) contact wrench on the probe in W (contact detection ends the descend).
     ``lateral_correction``: (2,) requested offset of the probe along its x and y axes during the
@@ -135,6 +140,10 @@ class ScanTrajectorySource(LeafSystem):
     next tick, so between ticks the port holds the command for the coming tick (it is a
     discrete-state group read out by Drake's C++ state output port: reading it at 1 kHz, for
     the controller and the log, costs no Python call). ``phase``: (1,) the Phase value.
+    ``aimed_beam``: (3,) the beam direction the planner aimed the path pose nearest the command
+    at, in the commanded probe frame (``ScanPlan.beam_aims_W``): +z where the pose is planned as
+    aimed, or the command is more than ``AIM_REACH_M`` from every path pose (in the air); the
+    centering reads its image plane's slant from it.
     Phases: (wait,) approach (home -> above the first pose), descend (along the beam until the
     force reaches ``contact_force_N``, then pressing at the first pose in force control until
     the force has stayed within ``settle_band_N`` of the target for ``settle_time_s``), scan,
@@ -178,6 +187,8 @@ class ScanTrajectorySource(LeafSystem):
         self._command_port = self.DeclareStateOutputPort("command", self._command_index)
         self.DeclareVectorOutputPort("phase", 1, self._CalcPhase,
                                      prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("aimed_beam", 3, self._CalcAimedBeam,
+                                     prerequisites_of_calc={self.all_state_ticket()})
 
     def _InitialState(self) -> np.ndarray:
         x = np.zeros(_SIZE)
@@ -323,6 +334,20 @@ class ScanTrajectorySource(LeafSystem):
         pose in a dry run, else until contact or max_descend_m."""
         c = self._config
         return c.hover_distance_m if self._dry_run else c.max_descend_m
+
+    def _CalcAimedBeam(self, context, output):
+        T = self._Tables(context)
+        aims = T.plan.beam_aims_W if T is not None else None
+        b = np.array([0.0, 0.0, 1.0])
+        if aims is not None and len(aims):
+            row = context.get_discrete_state(self._command_index).get_value()
+            p = row[cmd.P_WPD]
+            d2 = np.sum((aims[:, :3] - p) ** 2, axis=1)
+            k = int(np.argmin(d2))
+            if d2[k] <= AIM_REACH_M ** 2:
+                R = row[cmd.R_WPD].reshape(3, 3)
+                b = R.T @ aims[k, 3:]
+        output.SetFromVector(b)
 
     def _CalcPhase(self, context, output):
         output.SetAtIndex(0, context.get_discrete_state(self._state_index).get_value()[_PHASE])

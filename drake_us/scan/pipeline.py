@@ -420,11 +420,16 @@ def MakeScanPipeline(scenario, config: ScanPipelineConfig, patient: PatientModel
     builder.Connect(frames["ultrasound.timestamp"], segmenter.GetInputPort("ultrasound.timestamp"))
     centering = builder.AddSystem(CenteringSystem(c.centering, image.X_PI, image.width_px, image.sx,
                                                   period_s=period, blending=c.scan.blending,
-                                                  blend_period_s=c.impedance.period_s))
+                                                  blend_period_s=c.impedance.period_s,
+                                                  pixel_spacing_y_m=image.sy))
     builder.Connect(segmenter.GetOutputPort("centroid"), centering.GetInputPort("centroid"))
     builder.Connect(segmenter.GetOutputPort("visible"), centering.GetInputPort("visible"))
     builder.Connect(source.GetOutputPort("phase"), centering.GetInputPort("phase"))
     builder.Connect(centering.GetOutputPort("expected_column"), segmenter.GetInputPort("expected_column"))
+    # Where the planner turned a beam back within its image plane, the plan's column slants with
+    # depth: the aimed artery lies on the aimed beam (planning.path.LimitBeamTilt).
+    builder.Connect(source.GetOutputPort("aimed_beam"), centering.GetInputPort("aimed_beam"))
+    builder.Connect(centering.GetOutputPort("expected_slope"), segmenter.GetInputPort("expected_slope"))
     # Stop: a lost artery (the centering's), a patient who moved (the monitor's) or a request
     # from outside (Ctrl-C, an operator). A dry run images air: the centering runs and is
     # recorded but steers nothing.

@@ -125,7 +125,7 @@ def ComponentElongation(labels: np.ndarray, n: int) -> np.ndarray:
 
 
 def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expected_u: float = math.nan,
-                         leash_px: float = math.inf, target_side: int = 0):
+                         expected_slope: float = 0.0, leash_px: float = math.inf, target_side: int = 0):
     """The connected component of ``mask`` (H, W) bool that is the tracked artery, as (its mask
     (H, W) bool, its centroid (u, v) px), or None.
 
@@ -139,7 +139,10 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     largest, not the nearest: where the radial artery leaves the brachial, a small blob of the
     other branch can lie nearer the plan's column than the artery 5 mm off it; V1 at 140 deg with
     the path moved 4 mm); without ``expected_u`` (a recorded sweep, no plan) the largest anywhere.
-    (The largest, unless ``target_side`` says otherwise.) A component longer than
+    ``expected_slope`` (px of column per px of row) makes the plan's column a line through
+    ``expected_u`` at the probe face (row -0.5): where the planner turned a pose within its image
+    plane (``ExpectedSlope``), the artery the pose was aimed at lies on the aimed beam, which the
+    image shows slanted, sideways by its depth times the turn's tangent. (The largest, unless ``target_side`` says otherwise.) A component longer than
     ``MAX_ARTERY_ELONGATION`` times its width is not an artery's section and is never taken.
 
     ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
@@ -156,7 +159,10 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     areas = stats[1:, cv2.CC_STAT_AREA]
     cents = centroids[1:]
     planned = math.isfinite(expected_u)
-    allowed = np.abs(cents[:, 0] - expected_u) <= leash_px if planned else np.ones(len(cents), bool)
+    if planned:
+        allowed = np.abs(cents[:, 0] - (expected_u + expected_slope * (cents[:, 1] + 0.5))) <= leash_px
+    else:
+        allowed = np.ones(len(cents), bool)
     allowed &= ComponentElongation(labels, n) <= MAX_ARTERY_ELONGATION
 
     def Pick(idx: np.ndarray) -> int:
@@ -221,6 +227,17 @@ class CenteringLaw:
         a = self.R_PI[:2, 0] * self.sx  # offset in P per image column, m/px
         return self.width / 2.0 - 0.5 - float(a @ x[BLEND_P]) / float(a @ a)
 
+    def ExpectedSlope(self, aimed_beam_P, pixel_spacing_y_m: float) -> float:
+        """Column change per image row, px/px, of the plan's line in the image when the pose was
+        aimed along ``aimed_beam_P`` (3,) (the aimed beam in the commanded probe frame P; +z: not
+        turned) and rows are ``pixel_spacing_y_m`` apart, m. 0 for a beam that leaves the image
+        plane by more than 60 deg (not a turn within it)."""
+        b_I = self.R_PI.T @ np.asarray(aimed_beam_P, float)
+        n = float(np.linalg.norm(b_I))
+        if not (np.isfinite(n) and n > 0) or b_I[1] < 0.5 * n:
+            return 0.0
+        return float((b_I[0] / self.sx) / (b_I[1] / pixel_spacing_y_m))
+
     def _ReplayBlend(self, x: np.ndarray, t: float) -> None:
         """Advances the replayed blend from the previous update to t toward the held output."""
         if not math.isfinite(x[LAST_T]):
@@ -235,9 +252,9 @@ class CenteringLaw:
         x[BLEND_P], x[BLEND_V], x[BLEND_A] = p, v, a
 
     def Update(self, x: np.ndarray, t: float, mask: np.ndarray | None, *, active: bool = True,
-               centroid_uv=None) -> tuple[np.ndarray, str]:
+               centroid_uv=None, expected_slope: float = 0.0) -> tuple[np.ndarray, str]:
         """The next state after the frame whose mask (H, W) bool (or ``centroid_uv``, px) arrived at
-        time t; ``active``: the scan is running (otherwise the output blends back to zero and the
+        time t; ``expected_slope``: the plan's line in the image (``ExpectedSlope``); ``active``: the scan is running (otherwise the output blends back to zero and the
         track is kept). Returns (state, reason) with a non-empty reason once the scan must stop."""
         c = self.config
         x = x.copy()
@@ -264,7 +281,7 @@ class CenteringLaw:
             # The scan's segmenter's rules: the gate, and the plan's leash around the column the
             # uncorrected path puts the artery in.
             found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), self._rules.gate_px,
-                                         expected_u=self.ExpectedColumn(x),
+                                         expected_u=self.ExpectedColumn(x), expected_slope=expected_slope,
                                          leash_px=self._rules.leash_px, target_side=self._rules.target_side)
             centroid_uv = None if found is None else found[1]
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):

@@ -121,12 +121,14 @@ class Segmenter:
 
 
 def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
-               expected_u: float = math.nan, rules: TrackRules = TrackRules(),
+               expected_u: float = math.nan, expected_slope: float = 0.0, rules: TrackRules = TrackRules(),
                fallback: Segmenter | None = None) -> TrackedFrame:
     """One frame of tracking (:class:`TrackedFrame`).
 
     ``previous_uv``: the track's centroid in the previous frame, px (NaN: none); ``expected_u``:
-    the column where the plan puts the artery, px (NaN: no plan). The next frame's prior is the
+    the column where the plan puts the artery, px (NaN: no plan), at the probe face, and
+    ``expected_slope`` how it moves per row down the image (a pose turned within its image plane:
+    centering.TrackedComponentMask). The next frame's prior is the
     tracked artery's component alone (none when it was not found), not the network's whole
     output: a false blob that the OF-UNet's prior carried forward lived on for several frames
     (earlier weights, hard test sweeps of V5: dice 0.745 +- 0.140 fed the whole output, 0.859 +-
@@ -149,7 +151,7 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     plan's leash).
     """
     mask, nxt = segmenter.Step(frame, track)
-    where = dict(expected_u=expected_u, leash_px=rules.leash_px, target_side=rules.target_side)
+    where = dict(expected_u=expected_u, expected_slope=expected_slope, leash_px=rules.leash_px, target_side=rules.target_side)
     found = TrackedComponentMask(mask, previous_uv, rules.gate_px, **where)
     challenged = 0
     if found is not None and rules.target_side and math.isfinite(previous_uv[0]):

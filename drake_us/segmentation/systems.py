@@ -60,6 +60,7 @@ class ArterySegmenter(LeafSystem):
         - ultrasound.image
         - ultrasound.timestamp (optional)
         - expected_column (optional)
+        - expected_slope (optional)
         output_ports:
         - mask
         - centroid
@@ -81,7 +82,9 @@ class ArterySegmenter(LeafSystem):
     goes frame by frame: each frame's network call gets the previous frame's result).
     ``expected_column``: (1,) the column, px, where the plan puts the artery (the centering's
     output of that name; NaN or unconnected: no plan), which with ``rules`` tells the tracked
-    artery from other vessels (segmenter.TrackFrame). ``fallback``: a single-frame network that
+    artery from other vessels (segmenter.TrackFrame); ``expected_slope``: (1,) how that column
+    moves per row down the image, px/px (the centering's output of that name; unconnected: 0).
+    ``fallback``: a single-frame network that
     looks again at a frame where the tracked artery was not found.
     """
 
@@ -99,6 +102,7 @@ class ArterySegmenter(LeafSystem):
         self._image_port = self.DeclareAbstractInputPort("ultrasound.image", AbstractValue.Make(model))
         self._time_port = self.DeclareVectorInputPort("ultrasound.timestamp", 1)
         self._expected_port = self.DeclareVectorInputPort("expected_column", 1)
+        self._slope_port = self.DeclareVectorInputPort("expected_slope", 1)
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(SegmenterState()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._Segment)
         ticket = {self.abstract_state_ticket(self._state_index)}
@@ -151,12 +155,15 @@ class ArterySegmenter(LeafSystem):
         except DrakeUsError as e:
             return None, str(e)
 
-    def _Expected(self, context) -> float:
-        return float(self._expected_port.Eval(context)[0]) if self._expected_port.HasValue(context) else np.nan
+    def _Expected(self, context) -> np.ndarray:
+        """(2,) the plan's column at the probe face, px (NaN: no plan), and its slope, px/px."""
+        u = float(self._expected_port.Eval(context)[0]) if self._expected_port.HasValue(context) else np.nan
+        slope = float(self._slope_port.Eval(context)[0]) if self._slope_port.HasValue(context) else 0.0
+        return np.array([u, slope if np.isfinite(slope) else 0.0])
 
-    def _Track(self, frame, track, previous_uv, expected_u):
-        return TrackFrame(self._segmenter, frame, track, previous_uv, expected_u=expected_u, rules=self._rules,
-                          fallback=self._fallback)
+    def _Track(self, frame, track, previous_uv, expected):
+        return TrackFrame(self._segmenter, frame, track, previous_uv, expected_u=float(expected[0]),
+                          expected_slope=float(expected[1]), rules=self._rules, fallback=self._fallback)
 
     def _Finish(self, new: SegmenterState, tracked: TrackedFrame) -> None:
         # The mask out is the tracked artery alone (empty when it was not found), the component
@@ -177,10 +184,10 @@ class ArterySegmenter(LeafSystem):
         state.get_mutable_abstract_state(self._state_index).set_value(new)
 
     @staticmethod
-    def _Key(stamp, frame, track, previous_uv, expected_u) -> tuple:
+    def _Key(stamp, frame, track, previous_uv, expected) -> tuple:
         prior = track.frame.tobytes() if track is not None and track.frame is not None else b""
         # As bytes: NaN (no track, no plan) never equals itself as a float.
-        where = np.append(np.asarray(previous_uv, float), float(expected_u)).tobytes()
+        where = np.append(np.asarray(previous_uv, float), np.asarray(expected, float)).tobytes()
         return (stamp, hash(frame.tobytes()), hash(prior), where)
 
     def _SegmentAsync(self, context, state, old: SegmenterState, stamp):
@@ -193,10 +200,10 @@ class ArterySegmenter(LeafSystem):
                              frame_t_s=old.frame_t_s, message=old.message)
         if old.pending is not None:
             # The frame sent to the worker last period: its result becomes the outputs.
-            t_frame, frame, previous_uv, expected_u = old.pending
-            future = self._jobs.pop(self._Key(t_frame, frame, old.track, previous_uv, expected_u), None)
+            t_frame, frame, previous_uv, expected = old.pending
+            future = self._jobs.pop(self._Key(t_frame, frame, old.track, previous_uv, expected), None)
             result = (future.result() if future is not None
-                      else self._Track(frame, old.track, previous_uv, expected_u))
+                      else self._Track(frame, old.track, previous_uv, expected))
             new.frame_t_s = t_frame
             self._Finish(new, result)
         if stamp > newest and self._image_port.HasValue(context):
@@ -214,10 +221,10 @@ class ArterySegmenter(LeafSystem):
                     self._executor = SingleWorkerExecutor("segmenter")
                 # The track as it stands after the previous frame's result, and the plan's column
                 # now, go with the frame.
-                previous_uv, expected_u = new.centroid.copy(), self._Expected(context)
-                self._jobs = {self._Key(stamp, frame, new.track, previous_uv, expected_u):
-                              self._executor.submit(self._Track, frame, new.track, previous_uv, expected_u)}
-                new.pending = (stamp, frame, previous_uv, expected_u)
+                previous_uv, expected = new.centroid.copy(), self._Expected(context)
+                self._jobs = {self._Key(stamp, frame, new.track, previous_uv, expected):
+                              self._executor.submit(self._Track, frame, new.track, previous_uv, expected)}
+                new.pending = (stamp, frame, previous_uv, expected)
         self._Store(context, state, old, new)
         return EventStatus.Succeeded()
 
@@ -241,24 +248,33 @@ class CenteringSystem(LeafSystem):
         - centroid
         - visible
         - phase (optional)
+        - aimed_beam (optional)
         output_ports:
         - lateral_correction
         - stop
         - expected_column
+        - expected_slope
 
     ``centroid`` (2,) px and ``visible`` (1,) from the ArterySegmenter; ``phase`` (1,) the
     trajectory source's phase (corrections only while it is ``scan``; unconnected: always).
     ``lateral_correction``: (2,) offset along +x, +y of the probe, m, for the scan diagram's
     input of that name. ``stop``: (1,) 1 once ``max_lost_frames`` frames in a row had no artery
     (the reason is logged). ``expected_column``: (1,) the image column, px, where the path without
-    the correction puts the artery (for the ArterySegmenter's input of that name). Updated once
-    per ``period_s``; everything lives in discrete state.
+    the correction puts the artery (for the ArterySegmenter's input of that name), at the probe
+    face. ``aimed_beam``: (3,) the beam the planner aimed the commanded pose along, in the
+    commanded probe frame (ScanTrajectorySource's output of that name; unconnected: +z): where
+    the planner turned a pose within its image plane (planning.path.LimitBeamTilt) the aimed
+    artery lies on that beam, and ``expected_slope`` (1,), px/px, is how far the plan's column
+    moves per row down the image (needs ``pixel_spacing_y_m``). Updated once per ``period_s``;
+    everything lives in discrete state.
     """
 
     def __init__(self, config: CenteringConfig, X_PI, image_width_px: int, pixel_spacing_x_m: float, *,
                  period_s: float = 1 / 30, blending: BlendingConfig | None = None,
-                 blend_period_s: float = 0.001, scan_phase: int | None = None):
+                 blend_period_s: float = 0.001, scan_phase: int | None = None,
+                 pixel_spacing_y_m: float | None = None):
         super().__init__()
+        self._sy = pixel_spacing_y_m
         R_PI = X_PI.rotation().matrix() if hasattr(X_PI, "rotation") else np.asarray(X_PI)
         self._law = CenteringLaw(config, R_PI, image_width_px, pixel_spacing_x_m, blending=blending,
                                  blend_period_s=blend_period_s)
@@ -269,6 +285,7 @@ class CenteringSystem(LeafSystem):
         self._centroid_port = self.DeclareVectorInputPort("centroid", 2)
         self._visible_port = self.DeclareVectorInputPort("visible", 1)
         self._phase_port = self.DeclareVectorInputPort("phase", 1)
+        self._aim_port = self.DeclareVectorInputPort("aimed_beam", 3)
         self._state_index = self.DeclareDiscreteState(law.InitialState())
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._Update)
         self._correction_port = self.DeclareVectorOutputPort(
@@ -278,6 +295,17 @@ class CenteringSystem(LeafSystem):
         self.DeclareVectorOutputPort(
             "expected_column", 1, lambda c, o: o.SetAtIndex(0, self._law.ExpectedColumn(
                 c.get_discrete_state(self._state_index).get_value())), prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("expected_slope", 1, self._CalcSlope,
+                                     prerequisites_of_calc={self._aim_port.ticket()})
+
+    def _CalcSlope(self, context, output):
+        slope = 0.0
+        if self._aim_port.HasValue(context):
+            if self._sy is None:
+                raise DrakeUsError("CenteringSystem: aimed_beam is connected but pixel_spacing_y_m "
+                                   "was not given")
+            slope = self._law.ExpectedSlope(self._aim_port.Eval(context), self._sy)
+        output.SetAtIndex(0, slope)
 
     def _Update(self, context, discrete_state):
         x = context.get_discrete_state(self._state_index).get_value()

@@ -165,3 +165,40 @@ def test_a_pause_holds_the_scan_in_place_then_it_goes_on(plan):
     after = (t > t0 + 0.6) & (t < t0 + 1.4)
     moved = np.linalg.norm(data[cmd.P_WPD][:, after][:, -1] - data[cmd.P_WPD][:, after][:, 0])
     assert moved > 0.5 * plan.config.timing.scan_speed_m_s * 0.8
+
+
+def test_the_aimed_beam_is_the_registered_beam_seen_from_the_commanded_probe(plan):
+    import dataclasses
+
+    from pydrake.math import RollPitchYaw
+
+    # The poses as if the planner had turned each registered beam 25 deg back about its y: the
+    # registered beam is then 25 deg the other way in the commanded probe, within its image plane.
+    turn = RollPitchYaw(0.0, np.radians(25.0), 0.0).ToRotationMatrix().matrix()
+    ts = np.linspace(0.0, plan.scan.duration, 200)
+    aims = []
+    for tau in ts:
+        X = plan.scan.poses.GetPose(tau)
+        aims.append(np.concatenate([X.translation(), X.rotation().matrix() @ turn[:, 2]]))
+    turned = dataclasses.replace(plan, beam_aims_W=np.array(aims))
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ScanTrajectorySource(turned))
+    wrench = builder.AddSystem(ConstantVectorSource([0, 0, 0, 0, 0, plan.config.target_force_N]))
+    builder.Connect(wrench.get_output_port(), source.GetInputPort("probe_wrench"))
+    aim_log = LogVectorOutput(source.GetOutputPort("aimed_beam"), builder, 0.01)
+    phase_log = LogVectorOutput(source.GetOutputPort("phase"), builder, 0.01)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(plan.approach.duration + 0.5 + 0.6 * plan.scan.duration)
+    b = aim_log.FindLog(simulator.get_context()).data()
+    phase = phase_log.FindLog(simulator.get_context()).data()[0]
+    scan = phase == Phase.SCAN
+    assert scan.sum() > 50
+    assert np.allclose(b[:, scan].T, turn[:, 2], atol=2e-3), np.abs(b[:, scan].T - turn[:, 2]).max()
+    # At home, far from every path pose, the beam is taken as aimed.
+    assert np.allclose(b[:, 0], [0.0, 0.0, 1.0])
+    # A plan without aims (poses planned as registered) gives +z throughout.
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ScanTrajectorySource(plan))
+    context = source.CreateDefaultContext()
+    source.GetInputPort("probe_wrench").FixValue(context, np.zeros(6))
+    assert np.allclose(source.GetOutputPort("aimed_beam").Eval(context), [0.0, 0.0, 1.0])

@@ -224,3 +224,37 @@ def test_segmentation_the_laws_mask_path_keeps_the_plans_leash():
     near[90:100, int(W / 2) + 10:int(W / 2) + 16] = True
     x, _ = cl.Update(law.InitialState(), 0.0, near)
     assert x[law.LOST] == 0 and abs(x[law.TRACK_U] - (W / 2 + 12.5)) < 1.0
+
+
+def test_segmentation_the_leash_follows_a_beam_the_planner_turned_within_its_image_plane():
+    # The planner turned a steep pose 30 deg back about its y (planning.path.LimitBeamTilt): the
+    # artery it was aimed at, 17 mm down the registered beam, now lies 8.5 mm beside the image's
+    # centre column, beyond the 8 mm leash around it (the slid scans at 90-100 deg lost the artery
+    # so). On the aimed beam, slanted in the image, it is within the leash; a vessel straight
+    # under the probe at that depth is not.
+    sy = 45e-3 / 256
+    config = CenteringConfig()
+    cl = CenteringLaw(config, X_PI.rotation().matrix(), W, SX)
+    a, depth = np.radians(30.0), 0.017
+    b_P = np.array([-np.sin(a), 0.0, np.cos(a)])  # the registered beam in the turned probe
+    slope = cl.ExpectedSlope(b_P, sy)
+    assert np.isclose(slope, -np.tan(a) * sy / SX)
+    assert cl.ExpectedSlope([0.0, 0.0, 1.0], sy) == 0.0
+    assert cl.ExpectedSlope([1.0, 0.0, 0.1], sy) == 0.0  # not a turn within the image plane
+    p_I = X_PI.inverse().rotation().matrix() @ (depth * b_P) + X_PI.inverse().translation()
+    u_artery, v = p_I[0] / SX - 0.5, p_I[1] / sy - 0.5
+    u_centre = W / 2 - 0.5
+    assert (u_centre - u_artery) * SX > config.plan_leash_m
+    mask = np.zeros((256, W), bool)
+    for u in (u_artery, u_centre):
+        mask[int(v) - 6:int(v) + 7, int(u) - 6:int(u) + 7] = True
+    rules = law.TrackRules.FromConfig(config, SX)
+    where = dict(expected_u=cl.ExpectedColumn(law.InitialState()), leash_px=rules.leash_px)
+    found = law.TrackedComponentMask(mask, (np.nan, np.nan), rules.gate_px, expected_slope=slope, **where)
+    assert found is not None and abs(found[1][0] - u_artery) < 1.0
+    # The column alone (no slope) takes the vessel under the probe instead.
+    found = law.TrackedComponentMask(mask, (np.nan, np.nan), rules.gate_px, **where)
+    assert found is not None and abs(found[1][0] - u_centre) < 1.0
+    # The law's mask path takes the same slope.
+    x, _ = cl.Update(law.InitialState(), 0.0, mask, expected_slope=slope)
+    assert x[law.LOST] == 0 and abs(x[law.TRACK_U] - u_artery) < 1.0
