@@ -16,7 +16,8 @@ Two kinds of target (``--target``):
 * ``camera`` (default): the volunteer's soft model in the simulated station, rendered by the
   station's RGB-D camera (Drake's VTK renderer: occlusion, perspective, the camera frame; the
   Kinect-like depth noise model), joints detected from the depth image (the medial-axis detector,
-  no truth), the arm surface extracted per segment, everything in the robot base B
+  no truth; ``--keypoints simulated``: the scan's own joint source instead, the true joint
+  centres projected with 2 px noise, standing in for an RGB detector), the arm surface extracted per segment, everything in the robot base B
   (``drake_us.scan.volunteer.RegisterVolunteer``). Truth (``ours_*``): the paper's trajectory
   (the skin point nearest each centreline point) of the atlas pipeline run on the volunteer's
   rasterised label volume (marching cubes, centreline extraction: ``PipelineTrajectory(...)
@@ -70,7 +71,7 @@ from drake_us.registration.evaluation import (AtlasSource, CrossTrack, MakeCase,
                                              Pointwise, PointwiseTruth)
 from drake_us.registration.probe_poses import SnapToSurface
 from drake_us.registration.register import PrepareSource, PrepareTarget, RegisterArm
-from drake_us.scan.volunteer import PipelineTrajectory, RegisterVolunteer
+from drake_us.scan.volunteer import KEYPOINT_KINDS, PipelineTrajectory, RegisterVolunteer
 
 SUBJECTS = ("V1", "V2", "V3", "V4", "V5", "V6")
 
@@ -123,6 +124,10 @@ def main() -> None:
                     help="the atlas pipeline's V1 atlas (default, cached) or the anatomy model's")
     ap.add_argument("--seed-offset", type=int, default=0,
                     help="added to every case's noise seed (another seed set)")
+    ap.add_argument("--keypoints", choices=KEYPOINT_KINDS, default="medial-axis",
+                    help="camera target's joints: the medial-axis detector on the depth image "
+                         "(default, no truth) or the scan's simulated RGB detector (the true "
+                         "joint centres projected with 2 px noise)")
     args = ap.parse_args()
     if not args.no_cpd:
         try:
@@ -140,9 +145,10 @@ def main() -> None:
     for s in args.subjects.split(","):
         for a in (float(x) for x in args.angles.split(",")):
             seed = 10 * SUBJECTS.index(s) + int(a) + args.seed_offset
-            row = dict(case=f"{s}@{a:.0f}", target=args.target, source=args.source, seed=seed)
+            row = dict(case=f"{s}@{a:.0f}", target=args.target, source=args.source, seed=seed,
+                       keypoints=args.keypoints)
             if args.target == "camera":
-                vol = RegisterVolunteer(s, a, work / f"{s}_{a:.0f}", keypoints="medial-axis",
+                vol = RegisterVolunteer(s, a, work / f"{s}_{a:.0f}", keypoints=args.keypoints,
                                         seed=seed, config=config, source_kind=args.source)
                 target, r, t_ours = vol.target, vol.result, vol.registration_s
                 row.update(perception_s=vol.perception_s,
