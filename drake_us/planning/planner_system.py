@@ -126,11 +126,11 @@ class ScanPlanner(LeafSystem):
         poses = OffsetPoses(PosesFromArray(path), lateral_m=self._lateral_offset_m, lift_m=self._lift_m)
         aims_W = None
         if self._max_tilt is not None:
-            aims_W = np.array([np.concatenate([X.translation(), X.rotation().matrix()[:, 2]]) for X in poses])
-            poses, turned = LimitBeamTilt(poses, self._max_tilt)
-            if not turned:
-                aims_W = None
+            aimed = poses
+            poses, turned = LimitBeamTilt(aimed, self._max_tilt)
             if turned:
+                aims_W = np.array([np.concatenate([X.translation(), X.rotation().matrix()[:, 2]])
+                                   for X in aimed])
                 _log.info("t=%.3f s: %d of %d probe poses turned back to %.0f deg from the vertical "
                           "within their image plane", context.get_time(), turned, len(poses),
                           np.degrees(self._max_tilt))

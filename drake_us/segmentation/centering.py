@@ -142,8 +142,9 @@ def TrackedComponentMask(mask: np.ndarray, previous_uv, gate_px: float, *, expec
     ``expected_slope`` (px of column per px of row) makes the plan's column a line through
     ``expected_u`` at the probe face (row -0.5): where the planner turned a pose within its image
     plane (``ExpectedSlope``), the artery the pose was aimed at lies on the aimed beam, which the
-    image shows slanted, sideways by its depth times the turn's tangent. (The largest, unless ``target_side`` says otherwise.) A component longer than
-    ``MAX_ARTERY_ELONGATION`` times its width is not an artery's section and is never taken.
+    image shows slanted, sideways by its depth times the turn's tangent. (The largest, unless
+    ``target_side`` says otherwise.) A component longer than ``MAX_ARTERY_ELONGATION`` times its
+    width is not an artery's section and is never taken.
 
     ``target_side`` (-1, 0, +1): the side of the image, in columns, on which the target lies where
     arteries compete (CenteringConfig.target_side). Where it is set, a new track starts on the
@@ -198,18 +199,21 @@ class CenteringLaw:
         config: the law's settings.
         R_PI: (3, 3) rotation of the image frame I in the probe tip P.
         image_width_px, pixel_spacing_x_m: the frames' width and column pitch (s_x).
+        pixel_spacing_y_m: their row pitch, m (only ``ExpectedSlope`` needs it).
         blending: the trajectory source's blending limits (replayed for the lag compensation).
         blend_period_s: the trajectory source's control period.
     """
 
     def __init__(self, config: CenteringConfig, R_PI: np.ndarray, image_width_px: int, pixel_spacing_x_m: float,
-                 *, blending: BlendingConfig | None = None, blend_period_s: float = 0.001):
+                 *, blending: BlendingConfig | None = None, blend_period_s: float = 0.001,
+                 pixel_spacing_y_m: float | None = None):
         if config.rule not in RULES:
             raise DrakeUsError(f"centering.rule must be one of {', '.join(RULES)}, got {config.rule!r}.")
         self.config = config
         self.R_PI = np.asarray(R_PI, float)
         self.width = int(image_width_px)
         self.sx = float(pixel_spacing_x_m)
+        self.sy = None if pixel_spacing_y_m is None else float(pixel_spacing_y_m)
         self._rules = TrackRules.FromConfig(config, self.sx)
         self.blend_period = blend_period_s
         self.blending = blending or BlendingConfig()
@@ -227,16 +231,18 @@ class CenteringLaw:
         a = self.R_PI[:2, 0] * self.sx  # offset in P per image column, m/px
         return self.width / 2.0 - 0.5 - float(a @ x[BLEND_P]) / float(a @ a)
 
-    def ExpectedSlope(self, aimed_beam_P, pixel_spacing_y_m: float) -> float:
+    def ExpectedSlope(self, aimed_beam_P) -> float:
         """Column change per image row, px/px, of the plan's line in the image when the pose was
         aimed along ``aimed_beam_P`` (3,) (the aimed beam in the commanded probe frame P; +z: not
-        turned) and rows are ``pixel_spacing_y_m`` apart, m. 0 for a beam that leaves the image
-        plane by more than 60 deg (not a turn within it)."""
+        turned). 0 for a beam more than 60 deg from the image's depth axis (+y of I): no turn
+        within the image plane the planner makes, or one mostly out of it."""
+        if self.sy is None:
+            raise DrakeUsError("CenteringLaw.ExpectedSlope needs the row pitch (pixel_spacing_y_m)")
         b_I = self.R_PI.T @ np.asarray(aimed_beam_P, float)
         n = float(np.linalg.norm(b_I))
         if not (np.isfinite(n) and n > 0) or b_I[1] < 0.5 * n:
             return 0.0
-        return float((b_I[0] / self.sx) / (b_I[1] / pixel_spacing_y_m))
+        return float((b_I[0] / self.sx) / (b_I[1] / self.sy))
 
     def _ReplayBlend(self, x: np.ndarray, t: float) -> None:
         """Advances the replayed blend from the previous update to t toward the held output."""
@@ -254,8 +260,8 @@ class CenteringLaw:
     def Update(self, x: np.ndarray, t: float, mask: np.ndarray | None, *, active: bool = True,
                centroid_uv=None, expected_slope: float = 0.0) -> tuple[np.ndarray, str]:
         """The next state after the frame whose mask (H, W) bool (or ``centroid_uv``, px) arrived at
-        time t; ``expected_slope``: the plan's line in the image (``ExpectedSlope``); ``active``: the scan is running (otherwise the output blends back to zero and the
-        track is kept). Returns (state, reason) with a non-empty reason once the scan must stop."""
+        time t; ``expected_slope``: the plan's line in the image (``ExpectedSlope``); ``active``:
+        the scan is running (otherwise the output blends back to zero and the track is kept). Returns (state, reason) with a non-empty reason once the scan must stop."""
         c = self.config
         x = x.copy()
         # Where the probe was when the frame now read was taken, ``image_latency_frames`` ago.
@@ -281,8 +287,8 @@ class CenteringLaw:
             # The scan's segmenter's rules: the gate, and the plan's leash around the column the
             # uncorrected path puts the artery in.
             found = TrackedComponentMask(mask, (x[TRACK_U], x[TRACK_V]), self._rules.gate_px,
-                                         expected_u=self.ExpectedColumn(x), expected_slope=expected_slope,
-                                         leash_px=self._rules.leash_px, target_side=self._rules.target_side)
+                                         expected_u=self.ExpectedColumn(x),
+                                         expected_slope=expected_slope, leash_px=self._rules.leash_px, target_side=self._rules.target_side)
             centroid_uv = None if found is None else found[1]
         if centroid_uv is None or not np.all(np.isfinite(centroid_uv)):
             x[LOST] += 1

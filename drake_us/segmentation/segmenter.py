@@ -121,8 +121,8 @@ class Segmenter:
 
 
 def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None, previous_uv, *,
-               expected_u: float = math.nan, expected_slope: float = 0.0, rules: TrackRules = TrackRules(),
-               fallback: Segmenter | None = None) -> TrackedFrame:
+               expected_u: float = math.nan, expected_slope: float = 0.0,
+               rules: TrackRules = TrackRules(), fallback: Segmenter | None = None) -> TrackedFrame:
     """One frame of tracking (:class:`TrackedFrame`).
 
     ``previous_uv``: the track's centroid in the previous frame, px (NaN: none); ``expected_u``:
@@ -151,7 +151,8 @@ def TrackFrame(segmenter: Segmenter, frame: np.ndarray, track: TrackState | None
     plan's leash).
     """
     mask, nxt = segmenter.Step(frame, track)
-    where = dict(expected_u=expected_u, expected_slope=expected_slope, leash_px=rules.leash_px, target_side=rules.target_side)
+    where = dict(expected_u=expected_u, expected_slope=expected_slope, leash_px=rules.leash_px,
+                 target_side=rules.target_side)
     found = TrackedComponentMask(mask, previous_uv, rules.gate_px, **where)
     challenged = 0
     if found is not None and rules.target_side and math.isfinite(previous_uv[0]):

@@ -274,10 +274,9 @@ class CenteringSystem(LeafSystem):
                  blend_period_s: float = 0.001, scan_phase: int | None = None,
                  pixel_spacing_y_m: float | None = None):
         super().__init__()
-        self._sy = pixel_spacing_y_m
         R_PI = X_PI.rotation().matrix() if hasattr(X_PI, "rotation") else np.asarray(X_PI)
         self._law = CenteringLaw(config, R_PI, image_width_px, pixel_spacing_x_m, blending=blending,
-                                 blend_period_s=blend_period_s)
+                                 blend_period_s=blend_period_s, pixel_spacing_y_m=pixel_spacing_y_m)
         if scan_phase is None:
             from drake_us.planning.command import Phase
             scan_phase = int(Phase.SCAN)
@@ -301,10 +300,7 @@ class CenteringSystem(LeafSystem):
     def _CalcSlope(self, context, output):
         slope = 0.0
         if self._aim_port.HasValue(context):
-            if self._sy is None:
-                raise DrakeUsError("CenteringSystem: aimed_beam is connected but pixel_spacing_y_m "
-                                   "was not given")
-            slope = self._law.ExpectedSlope(self._aim_port.Eval(context), self._sy)
+            slope = self._law.ExpectedSlope(self._aim_port.Eval(context))
         output.SetAtIndex(0, slope)
 
     def _Update(self, context, discrete_state):

@@ -234,13 +234,13 @@ def test_segmentation_the_leash_follows_a_beam_the_planner_turned_within_its_ima
     # under the probe at that depth is not.
     sy = 45e-3 / 256
     config = CenteringConfig()
-    cl = CenteringLaw(config, X_PI.rotation().matrix(), W, SX)
+    cl = CenteringLaw(config, X_PI.rotation().matrix(), W, SX, pixel_spacing_y_m=sy)
     a, depth = np.radians(30.0), 0.017
     b_P = np.array([-np.sin(a), 0.0, np.cos(a)])  # the registered beam in the turned probe
-    slope = cl.ExpectedSlope(b_P, sy)
+    slope = cl.ExpectedSlope(b_P)
     assert np.isclose(slope, -np.tan(a) * sy / SX)
-    assert cl.ExpectedSlope([0.0, 0.0, 1.0], sy) == 0.0
-    assert cl.ExpectedSlope([1.0, 0.0, 0.1], sy) == 0.0  # not a turn within the image plane
+    assert cl.ExpectedSlope([0.0, 0.0, 1.0]) == 0.0
+    assert cl.ExpectedSlope([1.0, 0.0, 0.1]) == 0.0  # not a turn within the image plane
     p_I = X_PI.inverse().rotation().matrix() @ (depth * b_P) + X_PI.inverse().translation()
     u_artery, v = p_I[0] / SX - 0.5, p_I[1] / sy - 0.5
     u_centre = W / 2 - 0.5
